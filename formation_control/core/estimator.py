@@ -1,0 +1,106 @@
+"""Distributed estimator of the leader's state (eqs 3-6) and the CDE baseline.
+
+Every follower i holds an estimate E_i = [x, y, theta, v, omega] of the leader. The
+consensus error of each component is (eqs 3, 5)
+
+    e_i = a_i0 (E_i - E_0) + sum_j a_ij (E_i - E_j),
+
+with heading differences wrapped to [-pi, pi). The velocity estimates follow eq 4,
+
+    dv_i/dt = -k_a1 e_iv - k_b1 phi(e_iv / alpha(t)),
+
+with phi = tanh for the proposed estimator (PDE) and phi = sign for the conventional
+discontinuous estimator (CDE); alpha(t) = max(exp(-c t), alpha_min). The position
+estimates follow eq 6. The floor alpha_min is ours (docs/paper-notes.md): without it
+tanh(e/alpha) becomes sign(e) and the proposed estimator turns into the CDE.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from formation_control.core.angles import wrap
+
+ESTIMATORS = ('proposed', 'cde')
+
+
+@dataclass(frozen=True)
+class EstimatorGains:
+    """Gains of eqs 4 and 6."""
+
+    ka1: float = 15.0
+    ka2: float = 15.0
+    kb1: float = 5.0
+    kb2: float = 5.0
+    kx: float = 5.0
+    ky: float = 5.0
+    ktheta: float = 5.0
+    c: float = 1.0            # alpha(t) = exp(-c t)
+    alpha_min: float = 0.1    # floor of alpha(t)
+
+
+def alpha(gains: EstimatorGains, t: float) -> float:
+    """Return the boundary-layer width of eq 4, exp(-c t) floored at alpha_min."""
+    return max(float(np.exp(-gains.c * t)), gains.alpha_min)
+
+
+def consensus_error(own: np.ndarray, neighbours: np.ndarray, weights: np.ndarray,
+                    leader: np.ndarray, leader_gain: np.ndarray) -> np.ndarray:
+    """Consensus errors of eqs 3 and 5 for every component.
+
+    own (..., 5); neighbours (..., D, 5) the estimates heard from up to D neighbours;
+    weights (..., D) their a_ij (0 pads absent neighbours); leader (..., 5) the leader
+    state where heard (any finite value where leader_gain is 0); leader_gain (...,) a_i0.
+    """
+    diff = own[..., None, :] - neighbours
+    diff[..., 2] = wrap(diff[..., 2])
+    err = np.einsum('...d,...dc->...c', weights, diff)
+    to_leader = own - leader
+    to_leader[..., 2] = wrap(to_leader[..., 2])
+    return err + leader_gain[..., None] * np.where(leader_gain[..., None] > 0, to_leader, 0.0)
+
+
+def predict_estimate(estimate: np.ndarray, age: np.ndarray | float) -> np.ndarray:
+    """Carry a received leader estimate forward by its age with the leader model it holds.
+
+    A neighbour's estimate is one control step old when it is used (and older over a
+    slow network). Left as it is, that delay biases the position consensus: in the
+    paper scenario every estimate then trails the leader by several times v0 T (6-9 cm at
+    100 Hz). Moving it along its own heading at its own speed removes that bias; the
+    velocities are kept (no acceleration is communicated).
+    """
+    out = np.array(estimate, dtype=float, copy=True)
+    age = np.asarray(age, dtype=float)
+    out[..., 0] += age * out[..., 3] * np.cos(out[..., 2])
+    out[..., 1] += age * out[..., 3] * np.sin(out[..., 2])
+    out[..., 2] = wrap(out[..., 2] + age * out[..., 4])
+    return out
+
+
+def estimator_rate(estimate: np.ndarray, error: np.ndarray, gains: EstimatorGains,
+                   t: float, kind: str = 'proposed') -> np.ndarray:
+    """Time derivative of the leader estimate (eqs 4 and 6), arrays (..., 5)."""
+    if kind == 'proposed':
+        a = alpha(gains, t)
+        switch_v, switch_w = np.tanh(error[..., 3] / a), np.tanh(error[..., 4] / a)
+    elif kind == 'cde':
+        switch_v, switch_w = np.sign(error[..., 3]), np.sign(error[..., 4])
+    else:
+        raise ValueError(f'unknown estimator {kind!r}; choose one of {ESTIMATORS}')
+    theta, v = estimate[..., 2], estimate[..., 3]
+    return np.stack([
+        v * np.cos(theta) - gains.kx * error[..., 0],
+        v * np.sin(theta) - gains.ky * error[..., 1],
+        estimate[..., 4] - gains.ktheta * error[..., 2],
+        -gains.ka1 * error[..., 3] - gains.kb1 * switch_v,
+        -gains.ka2 * error[..., 4] - gains.kb2 * switch_w,
+    ], axis=-1)
+
+
+def estimator_step(estimate: np.ndarray, rate: np.ndarray, period: float) -> np.ndarray:
+    """Forward-Euler update of the estimate over one control period (heading wrapped)."""
+    new = estimate + period * rate
+    new[..., 2] = wrap(new[..., 2])
+    return new

@@ -1,0 +1,452 @@
+"""Scenario parameters: dataclasses loaded from YAML and validated.
+
+``load_scenario`` refuses a bad scenario with one ``ConfigError`` that names the key and
+the reason: unknown or missing keys, wrong types, non-finite or non-positive values, a
+graph that is not connected or symmetric, no follower linked to the leader, H not
+positive definite (Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not
+stable when sampled, k_b below the leader's acceleration bound (Theorem 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from formation_control.core import graph as graph_mod
+from formation_control.core import observer as observer_mod
+from formation_control.core.dynamic import DynamicGains
+from formation_control.core.estimator import ESTIMATORS, EstimatorGains
+from formation_control.core.kinematic import CONTROLLERS, KinematicGains
+from formation_control.core.leader import TRAJECTORIES, LeaderParams, acceleration_bounds
+from formation_control.core.model import DisturbanceParams, RobotParams, Sinusoid
+from formation_control.core.observer import OBSERVERS, ObserverGains
+
+
+class ConfigError(ValueError):
+    """A scenario that cannot run; ``key`` is the dotted path of the offending entry."""
+
+    def __init__(self, key: str, reason: str) -> None:
+        """Record the offending key and why it is refused."""
+        super().__init__(f'{key}: {reason}')
+        self.key = key
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Run settings (section ``scenario``)."""
+
+    name: str = 'scenario'
+    duration: float = 30.0          # simulated time [s]
+    control_period: float = 0.01    # control step T [s] (100 Hz)
+    plant_substeps: int = 10        # RK4 sub-steps of the plant per control step (1 kHz)
+    seed: int = 0                   # seed of the communication noise
+
+
+@dataclass(frozen=True)
+class FollowerSpec:
+    """One follower: id, formation offset, initial pose, leader link a_i0, disturbance."""
+
+    id: int                                       # noqa: A003 (the config's name)
+    offset: tuple[float, float]                   # slot = leader position - offset (eq 30)
+    initial_pose: tuple[float, float, float]      # x, y, theta
+    leader_link: float = 0.0                      # a_i0
+    disturbance: DisturbanceParams = DisturbanceParams()
+
+
+@dataclass(frozen=True)
+class Variant:
+    """Which laws run: the proposed scheme or one of the paper's comparisons."""
+
+    estimator: str = 'proposed'       # proposed | cde
+    controller: str = 'shunting'      # shunting | backstepping | smc
+    observer: str = 'eso'             # eso | none (pose differences, no compensation)
+    comm_noise_std: float = 0.0       # Gaussian noise on communicated estimates
+
+
+@dataclass(frozen=True)
+class Gains:
+    """All controller gains."""
+
+    estimator: EstimatorGains
+    observer: ObserverGains
+    kinematic: KinematicGains
+    dynamic: DynamicGains
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole, validated scenario."""
+
+    scenario: Settings
+    leader: LeaderParams
+    robot: RobotParams
+    followers: tuple[FollowerSpec, ...]
+    adjacency: np.ndarray = field(compare=False)
+    gains: Gains
+    variant: Variant = Variant()
+
+    # -- derived views --------------------------------------------------------------
+    @property
+    def robot_ids(self) -> list[int]:
+        """Follower ids in configuration order."""
+        return [f.id for f in self.followers]
+
+    @property
+    def leader_links(self) -> np.ndarray:
+        """a_i0 per follower."""
+        return np.array([f.leader_link for f in self.followers], dtype=float)
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps in the run, including step 0."""
+        return int(round(self.scenario.duration / self.scenario.control_period)) + 1
+
+    def index_of(self, robot_id: int) -> int:
+        """Position of a robot id on the follower axis."""
+        try:
+            return self.robot_ids.index(robot_id)
+        except ValueError:
+            raise ConfigError('robot_id', f'no follower with id {robot_id} in the scenario; '
+                              f'ids are {self.robot_ids}') from None
+
+    def follower(self, robot_id: int) -> FollowerSpec:
+        """Return the spec of one follower."""
+        return self.followers[self.index_of(robot_id)]
+
+    def neighbours_of(self, robot_id: int) -> dict[int, float]:
+        """Graph neighbours j of follower i with their weights a_ij."""
+        i = self.index_of(robot_id)
+        return {self.followers[j].id: float(self.adjacency[i, j])
+                for j in np.flatnonzero(self.adjacency[i] > 0)}
+
+    def replace(self, **sections: Any) -> Scenario:
+        """Return a copy with whole sections replaced, validated again."""
+        return validate(dataclasses.replace(self, **sections))
+
+    def with_variant(self, **changes: Any) -> Scenario:
+        """Return a copy with some variant fields changed (validated)."""
+        return self.replace(variant=dataclasses.replace(self.variant, **changes))
+
+    def to_dict(self) -> dict:
+        """Return the scenario as plain YAML-able data (inverse of ``scenario_from_dict``)."""
+        def plain(obj: Any) -> Any:
+            if dataclasses.is_dataclass(obj):
+                return {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+            if isinstance(obj, tuple | list):
+                return [plain(x) for x in obj]
+            if isinstance(obj, np.ndarray):
+                return obj.tolist()
+            if isinstance(obj, np.generic):
+                return obj.item()
+            return obj
+        leader = plain(self.leader)
+        allowed = LEADER_KEYS[self.leader.trajectory]
+        leader = {k: v for k, v in leader.items() if k in allowed}
+        return {
+            'scenario': plain(self.scenario),
+            'leader': leader,
+            'robot': plain(self.robot),
+            'followers': [plain(f) for f in self.followers],
+            'graph': {'adjacency': self.adjacency.tolist()},
+            'gains': plain(self.gains),
+            'variant': plain(self.variant),
+        }
+
+
+# -- generic typed loading -------------------------------------------------------------
+
+#: Keys that may be left out (they take the dataclass default).
+OPTIONAL: dict[type, set[str]] = {
+    Settings: {'name', 'seed', 'plant_substeps'},
+    FollowerSpec: {'leader_link', 'disturbance'},
+    DisturbanceParams: {'delta1', 'delta2'},
+    Sinusoid: {'bias', 'amplitude', 'frequency', 'phase'},
+    KinematicGains: {'smc_eta_v', 'smc_eta_omega'},
+    EstimatorGains: {'alpha_min'},
+    Variant: {'estimator', 'controller', 'observer', 'comm_noise_std'},
+}
+
+#: Keys a leader section may have, per trajectory.
+LEADER_KEYS: dict[str, set[str]] = {
+    'sinusoid': {'trajectory', 'origin', 'heading', 'speed', 'amplitude', 'frequency', 'phase',
+                 'speed_ramp'},
+    'line': {'trajectory', 'origin', 'heading', 'speed', 'speed_ramp'},
+    'circle': {'trajectory', 'origin', 'heading', 'speed', 'radius', 'clockwise', 'speed_ramp'},
+    'figure_eight': {'trajectory', 'origin', 'heading', 'amplitude', 'frequency', 'speed_ramp'},
+}
+
+
+def _number(value: Any, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(key, f'expected a number, got {type(value).__name__} {value!r}')
+    if not math.isfinite(value):
+        raise ConfigError(key, f'must be finite, got {value!r}')
+    return float(value)
+
+
+def _convert(kind: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(kind)
+    if kind is float:
+        return _number(value, key)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(key, f'expected an integer, got {type(value).__name__} {value!r}')
+        return value
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f'expected true or false, got {value!r}')
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(key, f'expected a string, got {type(value).__name__} {value!r}')
+        return value
+    if origin is tuple:
+        args = typing.get_args(kind)
+        if not isinstance(value, list | tuple) or len(value) != len(args):
+            raise ConfigError(key, f'expected a list of {len(args)} numbers, got {value!r}')
+        pairs = enumerate(zip(args, value, strict=True))
+        return tuple(_convert(a, v, f'{key}[{i}]') for i, (a, v) in pairs)
+    if dataclasses.is_dataclass(kind):
+        return _build(kind, value, key)
+    raise TypeError(f'no loader for {kind!r}')  # a programming error, not a config error
+
+
+def _build(cls: type, data: Any, key: str, allowed: set[str] | None = None) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(key, f'expected a mapping, got {type(data).__name__} {data!r}')
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    permitted = allowed if allowed is not None else set(names)
+    for name in data:
+        if name not in permitted:
+            raise ConfigError(f'{key}.{name}' if key else str(name),
+                              f'unknown key; allowed keys are {sorted(permitted)}')
+    values = {}
+    optional = OPTIONAL.get(cls, set()) if allowed is None else set(names) - {'trajectory'}
+    for f in dataclasses.fields(cls):
+        sub = f'{key}.{f.name}' if key else f.name
+        if f.name in data:
+            values[f.name] = _convert(hints[f.name], data[f.name], sub)
+        elif f.name not in optional:
+            raise ConfigError(sub, 'missing required key')
+    return cls(**values)
+
+
+def _choice(value: str, choices: tuple[str, ...], key: str) -> None:
+    if value not in choices:
+        raise ConfigError(key, f'must be one of {list(choices)}, got {value!r}')
+
+
+def _positive(obj: Any, key: str, names: list[str] | None = None, allow_zero: bool = False
+              ) -> None:
+    for f in dataclasses.fields(obj):
+        if names is not None and f.name not in names:
+            continue
+        value = getattr(obj, f.name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            continue
+        if value < 0 or (value == 0 and not allow_zero):
+            need = 'non-negative' if allow_zero else 'positive'
+            raise ConfigError(f'{key}.{f.name}', f'must be {need}, got {value!r}')
+
+
+def scenario_from_dict(data: Any) -> Scenario:
+    """Build and validate a scenario from plain data (a parsed YAML document)."""
+    if not isinstance(data, dict):
+        raise ConfigError('(top level)', f'expected a mapping, got {type(data).__name__}')
+    sections = {'scenario', 'leader', 'robot', 'followers', 'graph', 'gains', 'variant'}
+    for name in data:
+        if name not in sections:
+            raise ConfigError(str(name), f'unknown key; allowed keys are {sorted(sections)}')
+    for name in sections - {'variant'}:
+        if name not in data:
+            raise ConfigError(name, 'missing required section')
+    settings = _build(Settings, data['scenario'], 'scenario')
+    leader_data = data['leader']
+    if not isinstance(leader_data, dict):
+        raise ConfigError('leader', 'expected a mapping')
+    trajectory = leader_data.get('trajectory')
+    if trajectory not in LEADER_KEYS:
+        raise ConfigError('leader.trajectory', f'must be one of {list(TRAJECTORIES)}, '
+                          f'got {trajectory!r}')
+    leader = _build(LeaderParams, leader_data, 'leader', allowed=LEADER_KEYS[trajectory])
+    robot = _build(RobotParams, data['robot'], 'robot')
+    followers_data = data['followers']
+    if not isinstance(followers_data, list) or not followers_data:
+        raise ConfigError('followers', 'expected a non-empty list of followers')
+    followers = tuple(_build(FollowerSpec, f, f'followers[{i}]')
+                      for i, f in enumerate(followers_data))
+    graph_data = data['graph']
+    if not isinstance(graph_data, dict):
+        raise ConfigError('graph', 'expected a mapping with key adjacency')
+    for name in graph_data:
+        if name != 'adjacency':
+            raise ConfigError(f'graph.{name}', "unknown key; allowed keys are ['adjacency']")
+    if 'adjacency' not in graph_data:
+        raise ConfigError('graph.adjacency', 'missing required key')
+    adjacency = _adjacency(graph_data['adjacency'], len(followers))
+    gains = _build(Gains, data['gains'], 'gains')
+    variant = _build(Variant, data.get('variant', {}), 'variant')
+    return validate(Scenario(settings, leader, robot, followers, adjacency, gains, variant))
+
+
+def _adjacency(value: Any, n: int) -> np.ndarray:
+    key = 'graph.adjacency'
+    if not isinstance(value, list) or len(value) != n:
+        raise ConfigError(key, f'expected a {n}x{n} matrix (one row per follower), got {value!r}')
+    rows = []
+    for i, row in enumerate(value):
+        if not isinstance(row, list) or len(row) != n:
+            raise ConfigError(f'{key}[{i}]', f'expected a row of {n} numbers, got {row!r}')
+        rows.append([_number(x, f'{key}[{i}][{j}]') for j, x in enumerate(row)])
+    return np.array(rows, dtype=float).reshape(n, n)
+
+
+def validate(s: Scenario) -> Scenario:
+    """Check a scenario's values and the paper's conditions; return it unchanged."""
+    st = s.scenario
+    _positive(st, 'scenario', ['duration', 'control_period', 'plant_substeps'])
+    if st.control_period > st.duration:
+        raise ConfigError('scenario.control_period', 'longer than the duration')
+    _positive(s.robot, 'robot', ['m1', 'm2', 'b', 'r'])
+    _positive(s.robot, 'robot', ['d1', 'd2', 'c'], allow_zero=True)
+    _validate_leader(s.leader)
+    _positive(s.gains.estimator, 'gains.estimator')
+    if s.gains.estimator.alpha_min > 1.0:
+        raise ConfigError('gains.estimator.alpha_min', 'must be at most 1 (alpha(0) = 1)')
+    _positive(s.gains.observer, 'gains.observer')
+    _positive(s.gains.kinematic, 'gains.kinematic', ['k1', 'k2', 'k3', 'A', 'B'])
+    _positive(s.gains.kinematic, 'gains.kinematic', ['smc_eta_v', 'smc_eta_omega'],
+              allow_zero=True)
+    _positive(s.gains.dynamic, 'gains.dynamic')
+    _choice(s.variant.estimator, ESTIMATORS, 'variant.estimator')
+    _choice(s.variant.controller, CONTROLLERS, 'variant.controller')
+    _choice(s.variant.observer, OBSERVERS, 'variant.observer')
+    _positive(s.variant, 'variant', ['comm_noise_std'], allow_zero=True)
+    _validate_followers(s)
+    _validate_graph(s)
+    _validate_observer(s)
+    _validate_estimator(s)
+    return s
+
+
+def _validate_leader(p: LeaderParams) -> None:
+    _positive(p, 'leader', ['speed_ramp'], allow_zero=True)
+    if p.trajectory in ('sinusoid', 'line', 'circle'):
+        _positive(p, 'leader', ['speed'])
+    if p.trajectory == 'circle':
+        _positive(p, 'leader', ['radius'])
+    if p.trajectory == 'figure_eight':
+        _positive(p, 'leader', ['amplitude', 'frequency'])
+
+
+def _validate_followers(s: Scenario) -> None:
+    seen: dict[int, int] = {}
+    for i, f in enumerate(s.followers):
+        if f.id < 1:
+            raise ConfigError(f'followers[{i}].id', f'robot ids are positive integers, got {f.id}')
+        if f.id in seen:
+            raise ConfigError(f'followers[{i}].id',
+                              f'duplicate robot id {f.id} (also followers[{seen[f.id]}])')
+        seen[f.id] = i
+        if f.leader_link < 0:
+            raise ConfigError(f'followers[{i}].leader_link', f'must be >= 0, got {f.leader_link}')
+
+
+def _validate_graph(s: Scenario) -> None:
+    a, ids = s.adjacency, s.robot_ids
+    key = 'graph.adjacency'
+    for i in range(len(ids)):
+        if a[i, i] != 0:
+            raise ConfigError(f'{key}[{i}][{i}]', f'self-loop on robot {ids[i]} (a_ii must be 0)')
+        for j in range(len(ids)):
+            if a[i, j] < 0:
+                raise ConfigError(f'{key}[{i}][{j}]', f'weights must be >= 0, got {a[i, j]}')
+            if a[i, j] != a[j, i]:
+                raise ConfigError(f'{key}[{i}][{j}]',
+                                  f'asymmetric: a({ids[i]},{ids[j]}) = {a[i, j]} but '
+                                  f'a({ids[j]},{ids[i]}) = {a[j, i]}; the graph is undirected')
+    if not graph_mod.is_connected(a):
+        raise ConfigError(key, 'the followers\' graph is not connected')
+    if not np.any(s.leader_links > 0):
+        raise ConfigError('followers[].leader_link',
+                          'no follower is linked to the leader (every a_i0 is 0)')
+    h_min = float(np.linalg.eigvalsh(graph_mod.h_matrix(a, s.leader_links)).min())
+    if h_min <= 0:
+        raise ConfigError('graph', f'H = L + diag(a_i0) is not positive definite '
+                          f'(smallest eigenvalue {h_min:.3g}; Lemma 1)')
+
+
+def _validate_observer(s: Scenario) -> None:
+    if s.variant.observer != 'eso':
+        return
+    poles = observer_mod.continuous_poles(s.robot, s.gains.observer)
+    if poles.real.max() >= 0:
+        raise ConfigError('gains.observer', 'observer error dynamics A - K C are not Hurwitz '
+                          f'(largest real part of a pole {poles.real.max():.3g})')
+    radius = observer_mod.discrete_radius(s.robot, s.gains.observer, s.scenario.control_period)
+    if radius >= 1.0:
+        raise ConfigError('gains.observer', f'observer unstable when sampled at '
+                          f'control_period {s.scenario.control_period} s (spectral radius '
+                          f'{radius:.3g} >= 1); lower the gains or the period')
+
+
+def _validate_estimator(s: Scenario) -> None:
+    g = s.gains.estimator
+    dv, dw = acceleration_bounds(s.leader, s.scenario.duration)
+    if g.kb1 < dv:
+        raise ConfigError('gains.estimator.kb1', f'must be >= sup|dv0/dt| = {dv:.3g} '
+                          f'(Theorem 1), got {g.kb1}')
+    if g.kb2 < dw:
+        raise ConfigError('gains.estimator.kb2', f'must be >= sup|domega0/dt| = {dw:.3g} '
+                          f'(Theorem 1), got {g.kb2}')
+    period = s.scenario.control_period
+    slope = max(g.ka1 + g.kb1 / g.alpha_min, g.ka2 + g.kb2 / g.alpha_min)
+    if s.variant.estimator == 'proposed':
+        radius = consensus_radius(s.adjacency, s.leader_links, period * slope)
+        if radius >= 1.0:
+            raise ConfigError('gains.estimator.alpha_min',
+                              f'velocity consensus unstable when sampled at control_period '
+                              f'{period} s with neighbours one step old (spectral radius '
+                              f'{radius:.3g} >= 1 for slope k_a + k_b/alpha_min = {slope:.3g}); '
+                              f'raise alpha_min or lower k_a, k_b')
+    for name in ('kx', 'ky', 'ktheta'):
+        radius = consensus_radius(s.adjacency, s.leader_links, period * getattr(g, name))
+        if radius >= 1.0:
+            raise ConfigError(f'gains.estimator.{name}',
+                              f'position consensus unstable when sampled at control_period '
+                              f'{period} s (spectral radius {radius:.3g} >= 1)')
+
+
+def consensus_radius(adjacency: np.ndarray, leader_links: np.ndarray, gain_step: float
+                     ) -> float:
+    """Spectral radius of the sampled consensus with neighbours' values one step old.
+
+    x[k+1] = x[k] - g T ((D + diag a0) x[k] - A x[k-1]) for a gain g, ``gain_step`` = g T.
+    """
+    n = adjacency.shape[0]
+    own = np.eye(n) - gain_step * (np.diag(adjacency.sum(axis=1) + leader_links))
+    step = np.block([[own, gain_step * adjacency], [np.eye(n), np.zeros((n, n))]])
+    return float(np.abs(np.linalg.eigvals(step)).max())
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load and validate a scenario YAML file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(str(path), f'cannot read: {exc.strerror}') from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(str(path), f'not valid YAML: {exc}') from None
+    return scenario_from_dict(data)
