@@ -62,7 +62,7 @@ graph:
 gains:
   estimator: {ka1: 15.0, ka2: 15.0, kb1: 5.0, kb2: 5.0, kx: 20.0, ky: 20.0, ktheta: 20.0,
               c: 1.0, alpha_min: 0.2}
-  observer: {c1: 10.0, c2: 50.0, c3: 15.0, c4: 500.0, c5: 500.0}
+  observer: {c1: 22.0, c2: 125.0, c3: 25.0, c4: 1700.0, c5: 1000.0}
   kinematic: {k1: 2.0, k2: 4.0, k3: 4.0, A: 2.0, B: 1.0, smc_eta_v: 0.5, smc_eta_omega: 0.5}
   dynamic: {k4: 5.0, k5: 5.0}
 

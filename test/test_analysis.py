@@ -209,6 +209,7 @@ def test_comparison_table() -> None:
     lines = markdown.strip().splitlines()
     assert len(lines) == 2 + len(runs)
     assert lines[0].startswith('| variant |')
+    assert len({line.count('|') for line in lines}) == 1, 'same number of cells in every row'
     smc_line = next(line for line in lines if line.startswith('| smc |'))
     assert 'never' in smc_line
     json.dumps(rows)
