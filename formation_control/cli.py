@@ -117,7 +117,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def variant_scenarios(scn: Scenario, noise_std: float) -> dict[str, Scenario]:
-    """The paper's comparison variants of a scenario."""
+    """Return the paper's comparison variants of a scenario."""
     variants = {}
     for name, changes in VARIANTS.items():
         if name == 'comm_noise':

@@ -11,8 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from formation_control.core import dynamic, kinematic, leader, model, observer
-from formation_control.core.angles import quaternion_to_yaw, roundtrip_yaw, wrap, \
-    yaw_to_quaternion
+from formation_control.core.angles import quaternion_to_yaw, roundtrip_yaw, wrap, yaw_to_quaternion
 from formation_control.core.params import load_scenario
 
 PAPER = Path(__file__).resolve().parent.parent / 'config' / 'paper.yaml'
