@@ -50,6 +50,9 @@ def test_backstepping_surges_above_the_proposed_controller(runs):
     proposed = np.abs(runs['proposed'].cmd[..., 0]).max()
     surge = np.abs(runs['backstepping'].cmd[..., 0]).max()
     assert surge > 1.5 * proposed
+    # follower 1 hears the leader and starts 1 m behind its slot: backstepping jumps at once
+    assert runs['backstepping'].cmd[0, 0, 0] == pytest.approx(2.0 * 1.0)
+    assert runs['proposed'].cmd[0, 0, 0] == 0.0
 
 
 def test_cde_commands_are_rougher_than_the_proposed_estimator(runs):

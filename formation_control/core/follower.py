@@ -13,7 +13,8 @@ Step k, at t_k = k T:
      (if linked) and the neighbours' E_j[k-1]; rate from eqs 4, 6; E_i[k+1] = E_i[k] + T rate;
   3. kinematic command from E_i[k] and the observer estimate (eqs 30-35), shunting update;
   4. torque (eq 36) -> wheel efforts; publish E_i[k] (+ channel noise, if configured).
-At k = 0 no neighbour message exists yet: the consensus uses the leader only.
+At k = 0 no neighbour message exists yet: the consensus uses the leader only, and a
+follower linked to the leader takes its pose as the initial estimate.
 """
 
 from __future__ import annotations
@@ -100,6 +101,10 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
     own = state.estimate
     if k == 0:
         weights = np.zeros_like(weights)
+        # A follower that hears the leader starts from the leader's pose; the velocity
+        # estimates start at rest either way, which is what makes the command start at 0.
+        linked = (leader_gain > 0)[..., None]
+        own[..., :3] = np.where(linked, leader[..., :3], own[..., :3])
     heard = estimator.predict_estimate(neighbours, period if neighbour_age is None
                                        else neighbour_age)
     error = estimator.consensus_error(own, heard, weights, leader, leader_gain)
