@@ -72,11 +72,13 @@ def run(scn: Scenario, duration: float | None = None,
     for k in range(steps):
         t = k * period
         pose = measure(truth)
-        leader = leader_message(scn, k)
+        true_leader = leader_state(scn.leader, t)
+        leader = true_leader.copy()
+        leader[2] = roundtrip_yaw(leader[2])     # as decoded from /leader/state
         noise = np.stack([r.normal(0.0, std, size=5) for r in rngs]) if rngs else None
         out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (n, 5)), links,
                             published[nbr_index], nbr_weight, offsets, noise)
-        rec.leader[k] = leader_state(scn.leader, t)
+        rec.leader[k] = true_leader
         rec.truth[k] = truth
         rec.pose[k] = pose
         rec.leader_estimate[k] = out.leader_estimate

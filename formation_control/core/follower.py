@@ -112,7 +112,7 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
 
     # 3. kinematic controller
     own_pose = xhat[..., :3]
-    own_rate = observer.model_rate(scn.robot, xhat, state.tau_body)[..., :3]
+    own_rate = kinematic.pose_rate(xhat[..., 2:5])
     kin = kinematic.command(variant.controller, own, leader_rate, own_pose, own_rate,
                             offset, state.shunting, g.kinematic)
     if variant.controller == 'shunting':

@@ -52,6 +52,12 @@ class KinematicOutput:
     shunting_rate: np.ndarray   # (...,) dV_s/dt (zero for the baselines)
 
 
+def pose_rate(heading_and_velocity: np.ndarray) -> np.ndarray:
+    """Kinematics (eq 1): [theta, v, omega] (..., 3) -> d/dt [x, y, theta] (..., 3)."""
+    theta, v, omega = (heading_and_velocity[..., i] for i in range(3))
+    return np.stack([v * np.cos(theta), v * np.sin(theta), omega], axis=-1)
+
+
 def tracking_errors(leader_est: np.ndarray, own_pose: np.ndarray, offset: np.ndarray
                     ) -> np.ndarray:
     """Errors e_D, e_L, e_theta (eqs 30-31), arrays (..., 3)."""

@@ -54,13 +54,27 @@ def disturbance(coeffs: np.ndarray, t: float | np.ndarray) -> np.ndarray:
     return coeffs[..., 0] + coeffs[..., 1] * np.sin(coeffs[..., 2] * t + coeffs[..., 3])
 
 
+def _accelerations(m1: float, m2: float, d1: float, d2: float, b: float, c: float, r: float,
+                   v, omega, tau_a, tau_b, delta1, delta2):
+    """Eq 2 (with the repairs above): dv/dt and domega/dt.
+
+    Plain arithmetic, so the same source serves numpy arrays (the observer, the torque
+    controller's model) and scalars inside the compiled plant integrator.
+    """
+    acc_v = -(d1 * v + b * d2 * omega) / (2.0 * m1) + b * c * omega * omega / m1
+    acc_w = -(d2 * v / b + b * d1 * omega) / (2.0 * m2) - c * v * omega / (b * m2)
+    return (acc_v + r / (2.0 * m1) * tau_a + delta1,
+            acc_w + r / (2.0 * m2) * tau_b + delta2)
+
+
+def _constants(robot: RobotParams) -> tuple[float, ...]:
+    return (robot.m1, robot.m2, robot.d1, robot.d2, robot.b, robot.c, robot.r)
+
+
 def damping_terms(robot: RobotParams, v: np.ndarray, omega: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity-dependent accelerations of eq 2 (damping + Coriolis), without inputs."""
-    m1, m2, d1, d2, b, c = robot.m1, robot.m2, robot.d1, robot.d2, robot.b, robot.c
-    acc_v = -(d1 * v + b * d2 * omega) / (2.0 * m1) + b * c * omega ** 2 / m1
-    acc_w = -(d2 * v / b + b * d1 * omega) / (2.0 * m2) - c * v * omega / (b * m2)
-    return acc_v, acc_w
+    return _accelerations(*_constants(robot), v, omega, 0.0, 0.0, 0.0, 0.0)
 
 
 def input_gains(robot: RobotParams) -> tuple[float, float]:
@@ -72,15 +86,9 @@ def state_derivative(robot: RobotParams, state: np.ndarray, tau: np.ndarray,
                      delta: np.ndarray) -> np.ndarray:
     """Time derivative of [x, y, theta, v, omega] (eqs 1-2), arrays (..., 5)."""
     theta, v, omega = state[..., 2], state[..., 3], state[..., 4]
-    acc_v, acc_w = damping_terms(robot, v, omega)
-    g1, g2 = input_gains(robot)
-    return np.stack([
-        v * np.cos(theta),
-        v * np.sin(theta),
-        omega,
-        acc_v + g1 * tau[..., 0] + delta[..., 0],
-        acc_w + g2 * tau[..., 1] + delta[..., 1],
-    ], axis=-1)
+    acc_v, acc_w = _accelerations(*_constants(robot), v, omega, tau[..., 0], tau[..., 1],
+                                  delta[..., 0], delta[..., 1])
+    return np.stack([v * np.cos(theta), v * np.sin(theta), omega, acc_v, acc_w], axis=-1)
 
 
 def wheel_to_body(tau_wheels: np.ndarray) -> np.ndarray:
@@ -99,23 +107,85 @@ def body_to_wheel(tau_body: np.ndarray) -> np.ndarray:
     return np.stack([0.5 * (tau_a - tau_b), 0.5 * (tau_a + tau_b)], axis=-1)
 
 
+def _integrate_rk4(consts, state, tau, coeffs, t0, period, substeps, out):
+    """RK4 over one control period for each robot, scalar loops (compiled when possible).
+
+    state (n, 5), tau (n, 2) held, coeffs (n, 2, 4) disturbance sinusoids; writes ``out``.
+    """
+    m1, m2, d1, d2, b, c, r = consts
+    h = period / substeps
+    for i in range(state.shape[0]):
+        x, y, th, v, w = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4]
+        ta, tb = tau[i, 0], tau[i, 1]
+        for j in range(substeps):
+            t = t0 + j * h
+            dist = np.empty(6)
+            for q, tq in enumerate((t, t + 0.5 * h, t + h)):
+                for ch in range(2):
+                    dist[2 * q + ch] = (coeffs[i, ch, 0] + coeffs[i, ch, 1]
+                                        * np.sin(coeffs[i, ch, 2] * tq + coeffs[i, ch, 3]))
+            a1v, a1w = _accel(m1, m2, d1, d2, b, c, r, v, w, ta, tb, dist[0], dist[1])
+            k1 = (v * np.cos(th), v * np.sin(th), w, a1v, a1w)
+            th2, v2, w2 = th + 0.5 * h * k1[2], v + 0.5 * h * a1v, w + 0.5 * h * a1w
+            a2v, a2w = _accel(m1, m2, d1, d2, b, c, r, v2, w2, ta, tb, dist[2], dist[3])
+            k2 = (v2 * np.cos(th2), v2 * np.sin(th2), w2, a2v, a2w)
+            th3, v3, w3 = th + 0.5 * h * k2[2], v + 0.5 * h * a2v, w + 0.5 * h * a2w
+            a3v, a3w = _accel(m1, m2, d1, d2, b, c, r, v3, w3, ta, tb, dist[2], dist[3])
+            k3 = (v3 * np.cos(th3), v3 * np.sin(th3), w3, a3v, a3w)
+            th4, v4, w4 = th + h * k3[2], v + h * a3v, w + h * a3w
+            a4v, a4w = _accel(m1, m2, d1, d2, b, c, r, v4, w4, ta, tb, dist[4], dist[5])
+            k4 = (v4 * np.cos(th4), v4 * np.sin(th4), w4, a4v, a4w)
+            x += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            y += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            th += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            v += h / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+            w += h / 6.0 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4] = x, y, th, v, w
+
+
+try:    # The plant's inner loop, compiled when numba is there (a 30-100x faster engine).
+    import numba
+    _accel = numba.njit(cache=True)(_accelerations)
+    _integrate_compiled = numba.njit(cache=True)(_integrate_rk4)
+except ImportError:    # pragma: no cover - the same loops, interpreted
+    _accel = _accelerations
+    _integrate_compiled = None
+
+
 def integrate(robot: RobotParams, state: np.ndarray, tau_body: np.ndarray,
               disturbance_coeffs: np.ndarray, t0: float, period: float,
               substeps: int) -> np.ndarray:
     """Advance the plant over one control period with RK4 sub-steps, torque held (ZOH).
 
     The disturbance is evaluated at every RK4 stage time, so it is a true function of
-    time, not a held sample.
+    time, not a held sample. Arrays (..., 5), (..., 2), (..., 2, 4).
     """
+    shape = state.shape
+    flat = np.ascontiguousarray(state, dtype=float).reshape(-1, 5)
+    tau = np.ascontiguousarray(np.broadcast_to(tau_body, shape[:-1] + (2,))).reshape(-1, 2)
+    coeffs = np.ascontiguousarray(np.broadcast_to(disturbance_coeffs, shape[:-1] + (2, 4)),
+                                  dtype=float).reshape(-1, 2, 4)
+    out = np.empty_like(flat)
+    if _integrate_compiled is not None:
+        _integrate_compiled(_constants(robot), flat, tau, coeffs, float(t0), float(period),
+                            int(substeps), out)
+    else:
+        _integrate_vectorised(robot, flat, tau, coeffs, t0, period, substeps, out)
+    return out.reshape(shape)
+
+
+def _integrate_vectorised(robot: RobotParams, state: np.ndarray, tau: np.ndarray,
+                          coeffs: np.ndarray, t0: float, period: float, substeps: int,
+                          out: np.ndarray) -> None:
+    """Numpy version of ``_integrate_rk4`` (same scheme) for machines without numba."""
     h = period / substeps
     x = state
     for j in range(substeps):
         t = t0 + j * h
-        k1 = state_derivative(robot, x, tau_body, disturbance(disturbance_coeffs, t))
-        d_mid = disturbance(disturbance_coeffs, t + 0.5 * h)
-        k2 = state_derivative(robot, x + 0.5 * h * k1, tau_body, d_mid)
-        k3 = state_derivative(robot, x + 0.5 * h * k2, tau_body, d_mid)
-        k4 = state_derivative(robot, x + h * k3, tau_body,
-                              disturbance(disturbance_coeffs, t + h))
+        k1 = state_derivative(robot, x, tau, disturbance(coeffs, t))
+        d_mid = disturbance(coeffs, t + 0.5 * h)
+        k2 = state_derivative(robot, x + 0.5 * h * k1, tau, d_mid)
+        k3 = state_derivative(robot, x + 0.5 * h * k2, tau, d_mid)
+        k4 = state_derivative(robot, x + h * k3, tau, disturbance(coeffs, t + h))
         x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
+    out[...] = x

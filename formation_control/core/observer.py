@@ -6,7 +6,7 @@ delta1 rows are driven by the along-track innovation cos(th) ex + sin(th) ey (ro
 invariant) instead of ex + ey, and x and y are both corrected with c1.
 
 Discretisation (sampled measurements, torque held): a prediction through the model of
-eq 2 with the disturbance estimate as input (one RK4 step), then a correction with the
+eq 2 with the disturbance estimate as input (one RK4 step of the plant's integrator), then a correction with the
 newest measurement, X+ = X- - T K (C X- - y). The error then evolves as
 (I - T K C) expm(A T); ``params`` checks that both the continuous error dynamics are
 Hurwitz and this discrete map is a contraction.
@@ -20,7 +20,7 @@ import numpy as np
 import scipy.linalg
 
 from formation_control.core.angles import wrap
-from formation_control.core.model import RobotParams, state_derivative
+from formation_control.core.model import RobotParams, integrate
 
 OBSERVERS = ('eso', 'none')
 
@@ -44,21 +44,17 @@ def initial_estimate(pose: np.ndarray) -> np.ndarray:
     return xhat
 
 
-def model_rate(robot: RobotParams, xhat: np.ndarray, tau_body: np.ndarray) -> np.ndarray:
-    """Model part of the observer's derivative, (..., 7), disturbance estimate held."""
-    rate = np.zeros_like(xhat)
-    rate[..., :5] = state_derivative(robot, xhat[..., :5], tau_body, xhat[..., 5:7])
-    return rate
-
-
 def predict(robot: RobotParams, xhat: np.ndarray, tau_body: np.ndarray,
             period: float) -> np.ndarray:
-    """Propagate the estimate over one period with the model (one RK4 step)."""
-    k1 = model_rate(robot, xhat, tau_body)
-    k2 = model_rate(robot, xhat + 0.5 * period * k1, tau_body)
-    k3 = model_rate(robot, xhat + 0.5 * period * k2, tau_body)
-    k4 = model_rate(robot, xhat + period * k3, tau_body)
-    new = xhat + (period / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    """Propagate the estimate over one period with the model (one RK4 step).
+
+    The disturbance estimate is held over the period; the step is the plant's own
+    integrator (``model.integrate``) with that constant disturbance.
+    """
+    coeffs = np.zeros(xhat.shape[:-1] + (2, 4))
+    coeffs[..., 0] = xhat[..., 5:7]
+    new = xhat.copy()
+    new[..., :5] = integrate(robot, xhat[..., :5], tau_body, coeffs, 0.0, period, 1)
     new[..., 2] = wrap(new[..., 2])
     return new
 
