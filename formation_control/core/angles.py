@@ -1,4 +1,4 @@
-"""Angle helpers shared by the laws and the message conversions."""
+"""Angle and array helpers shared by the laws and the message conversions."""
 
 from __future__ import annotations
 
@@ -30,3 +30,13 @@ def roundtrip_yaw(theta: np.ndarray | float) -> np.ndarray:
     """
     z, w = yaw_to_quaternion(theta)
     return quaternion_to_yaw(z, w)
+
+
+def stack_last(*columns: np.ndarray | float) -> np.ndarray:
+    """Stack same-shaped arrays along a new last axis, as ``np.stack(..., axis=-1)``.
+
+    np.stack's generality costs microseconds per call, which adds up to a good part of a
+    control step at small N; this returns a transposed view of one new array instead.
+    """
+    arr = np.array(columns, dtype=float)
+    return arr.transpose(*range(1, arr.ndim), 0)

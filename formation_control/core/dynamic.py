@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from formation_control.core.angles import stack_last
 from formation_control.core.model import RobotParams, damping_terms, input_gains
 
 
@@ -39,4 +40,4 @@ def torque(robot: RobotParams, gains: DynamicGains, cmd: np.ndarray, cmd_rate: n
     want_w = cmd_rate[..., 1] + gains.k5 * (cmd[..., 1] - w)
     tau_a = (want_v - acc_v - disturbance_est[..., 0]) / g1
     tau_b = (want_w - acc_w - disturbance_est[..., 1]) / g2
-    return np.stack([tau_a, tau_b], axis=-1)
+    return stack_last(tau_a, tau_b)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation_control.core.angles import wrap
+from formation_control.core.angles import stack_last, wrap
 
 ESTIMATORS = ('proposed', 'cde')
 
@@ -90,13 +90,13 @@ def estimator_rate(estimate: np.ndarray, error: np.ndarray, gains: EstimatorGain
     else:
         raise ValueError(f'unknown estimator {kind!r}; choose one of {ESTIMATORS}')
     theta, v = estimate[..., 2], estimate[..., 3]
-    return np.stack([
+    return stack_last(
         v * np.cos(theta) - gains.kx * error[..., 0],
         v * np.sin(theta) - gains.ky * error[..., 1],
         estimate[..., 4] - gains.ktheta * error[..., 2],
         -gains.ka1 * error[..., 3] - gains.kb1 * switch_v,
         -gains.ka2 * error[..., 4] - gains.kb2 * switch_w,
-    ], axis=-1)
+    )
 
 
 def estimator_step(estimate: np.ndarray, rate: np.ndarray, period: float) -> np.ndarray:

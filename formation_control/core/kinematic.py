@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation_control.core.angles import wrap
+from formation_control.core.angles import stack_last, wrap
 
 CONTROLLERS = ('shunting', 'backstepping', 'smc')
 
@@ -55,7 +55,7 @@ class KinematicOutput:
 def pose_rate(heading_and_velocity: np.ndarray) -> np.ndarray:
     """Kinematics (eq 1): [theta, v, omega] (..., 3) -> d/dt [x, y, theta] (..., 3)."""
     theta, v, omega = (heading_and_velocity[..., i] for i in range(3))
-    return np.stack([v * np.cos(theta), v * np.sin(theta), omega], axis=-1)
+    return stack_last(v * np.cos(theta), v * np.sin(theta), omega)
 
 
 def tracking_errors(leader_est: np.ndarray, own_pose: np.ndarray, offset: np.ndarray
@@ -64,8 +64,8 @@ def tracking_errors(leader_est: np.ndarray, own_pose: np.ndarray, offset: np.nda
     ex = leader_est[..., 0] - own_pose[..., 0] - offset[..., 0]
     ey = leader_est[..., 1] - own_pose[..., 1] - offset[..., 1]
     c, s = np.cos(own_pose[..., 2]), np.sin(own_pose[..., 2])
-    return np.stack([c * ex + s * ey, -s * ex + c * ey,
-                     wrap(leader_est[..., 2] - own_pose[..., 2])], axis=-1)
+    return stack_last(c * ex + s * ey, -s * ex + c * ey,
+                     wrap(leader_est[..., 2] - own_pose[..., 2]))
 
 
 def tracking_error_rates(errors: np.ndarray, leader_rate: np.ndarray, own_pose: np.ndarray,
@@ -75,9 +75,9 @@ def tracking_error_rates(errors: np.ndarray, leader_rate: np.ndarray, own_pose: 
     dey = leader_rate[..., 1] - own_rate[..., 1]
     c, s = np.cos(own_pose[..., 2]), np.sin(own_pose[..., 2])
     dth = own_rate[..., 2]
-    return np.stack([dth * errors[..., 1] + c * dex + s * dey,
+    return stack_last(dth * errors[..., 1] + c * dex + s * dey,
                      -dth * errors[..., 0] - s * dex + c * dey,
-                     leader_rate[..., 2] - own_rate[..., 2]], axis=-1)
+                     leader_rate[..., 2] - own_rate[..., 2])
 
 
 def shunting_rate(vs: np.ndarray, e_d: np.ndarray, gains: KinematicGains) -> np.ndarray:
@@ -132,6 +132,6 @@ def command(kind: str, leader_est: np.ndarray, leader_rate: np.ndarray,
             omega = omega + gains.smc_eta_omega * np.sign(e_th)
     else:
         raise ValueError(f'unknown kinematic controller {kind!r}; choose one of {CONTROLLERS}')
-    return KinematicOutput(cmd=np.stack([v, omega], axis=-1),
-                           cmd_rate=np.stack([dv, domega], axis=-1),
+    return KinematicOutput(cmd=stack_last(v, omega),
+                           cmd_rate=stack_last(dv, domega),
                            errors=err, shunting_rate=dvs)

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from formation_control.core.angles import stack_last
+
 
 @dataclass(frozen=True)
 class LeaderParams:
@@ -87,7 +89,7 @@ def leader_state(p: LeaderParams, t: np.ndarray | float) -> np.ndarray:
     speed_s = np.hypot(dx, dy)
     theta = np.arctan2(dy, dx)
     curvature_rate = (dx * ddy - dy * ddx) / speed_s ** 2     # d theta / d s
-    return np.stack([x, y, theta, speed_s * ds, curvature_rate * ds], axis=-1)
+    return stack_last(x, y, theta, speed_s * ds, curvature_rate * ds)
 
 
 def acceleration_bounds(p: LeaderParams, duration: float, dt: float = 1e-3) -> tuple[float, float]:

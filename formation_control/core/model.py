@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from formation_control.core.angles import stack_last
+
 
 @dataclass(frozen=True)
 class RobotParams:
@@ -88,7 +90,7 @@ def state_derivative(robot: RobotParams, state: np.ndarray, tau: np.ndarray,
     theta, v, omega = state[..., 2], state[..., 3], state[..., 4]
     acc_v, acc_w = _accelerations(*_constants(robot), v, omega, tau[..., 0], tau[..., 1],
                                   delta[..., 0], delta[..., 1])
-    return np.stack([v * np.cos(theta), v * np.sin(theta), omega, acc_v, acc_w], axis=-1)
+    return stack_last(v * np.cos(theta), v * np.sin(theta), omega, acc_v, acc_w)
 
 
 def wheel_to_body(tau_wheels: np.ndarray) -> np.ndarray:
@@ -98,13 +100,13 @@ def wheel_to_body(tau_wheels: np.ndarray) -> np.ndarray:
     omega) for a left wheel at +b; the paper writes L - R (see docs/paper-notes.md).
     """
     left, right = tau_wheels[..., 0], tau_wheels[..., 1]
-    return np.stack([left + right, right - left], axis=-1)
+    return stack_last(left + right, right - left)
 
 
 def body_to_wheel(tau_body: np.ndarray) -> np.ndarray:
     """Inverse of ``wheel_to_body``: [tau_a, tau_b] -> [left, right]."""
     tau_a, tau_b = tau_body[..., 0], tau_body[..., 1]
-    return np.stack([0.5 * (tau_a - tau_b), 0.5 * (tau_a + tau_b)], axis=-1)
+    return stack_last(0.5 * (tau_a - tau_b), 0.5 * (tau_a + tau_b))
 
 
 def _integrate_rk4(consts, state, tau, coeffs, t0, period, substeps, out):
@@ -162,9 +164,12 @@ def integrate(robot: RobotParams, state: np.ndarray, tau_body: np.ndarray,
     """
     shape = state.shape
     flat = np.ascontiguousarray(state, dtype=float).reshape(-1, 5)
-    tau = np.ascontiguousarray(np.broadcast_to(tau_body, shape[:-1] + (2,))).reshape(-1, 2)
-    coeffs = np.ascontiguousarray(np.broadcast_to(disturbance_coeffs, shape[:-1] + (2, 4)),
-                                  dtype=float).reshape(-1, 2, 4)
+    if tau_body.shape != shape[:-1] + (2,):
+        tau_body = np.broadcast_to(tau_body, shape[:-1] + (2,))
+    if disturbance_coeffs.shape != shape[:-1] + (2, 4):
+        disturbance_coeffs = np.broadcast_to(disturbance_coeffs, shape[:-1] + (2, 4))
+    tau = np.ascontiguousarray(tau_body, dtype=float).reshape(-1, 2)
+    coeffs = np.ascontiguousarray(disturbance_coeffs, dtype=float).reshape(-1, 2, 4)
     out = np.empty_like(flat)
     if _integrate_compiled is not None:
         _integrate_compiled(_constants(robot), flat, tau, coeffs, float(t0), float(period),

@@ -6,8 +6,8 @@ delta1 rows are driven by the along-track innovation cos(th) ex + sin(th) ey (ro
 invariant) instead of ex + ey, and x and y are both corrected with c1.
 
 Discretisation (sampled measurements, torque held): a prediction through the model of
-eq 2 with the disturbance estimate as input (one RK4 step of the plant's integrator), then a correction with the
-newest measurement, X+ = X- - T K (C X- - y). The error then evolves as
+eq 2 with the disturbance estimate as input (one RK4 step of the plant's integrator),
+then a correction with the newest measurement, X+ = X- - T K (C X- - y). The error then evolves as
 (I - T K C) expm(A T); ``params`` checks that both the continuous error dynamics are
 Hurwitz and this discrete map is a contraction.
 """
