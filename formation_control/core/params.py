@@ -184,6 +184,10 @@ LEADER_KEYS: dict[str, set[str]] = {
 }
 
 
+#: Leader keys that may be left out; every other key of the chosen trajectory is required.
+LEADER_OPTIONAL = {'clockwise', 'speed_ramp'}
+
+
 def _number(value: Any, key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(key, f'expected a number, got {type(value).__name__} {value!r}')
@@ -230,7 +234,10 @@ def _build(cls: type, data: Any, key: str, allowed: set[str] | None = None) -> A
             raise ConfigError(f'{key}.{name}' if key else str(name),
                               f'unknown key; allowed keys are {sorted(permitted)}')
     values = {}
-    optional = OPTIONAL.get(cls, set()) if allowed is None else set(names) - {'trajectory'}
+    if allowed is None:
+        optional = OPTIONAL.get(cls, set())
+    else:    # a leader section: the chosen trajectory's keys are required
+        optional = set(names) - (allowed - LEADER_OPTIONAL)
     for f in dataclasses.fields(cls):
         sub = f'{key}.{f.name}' if key else f.name
         if f.name in data:
@@ -273,8 +280,10 @@ def scenario_from_dict(data: Any) -> Scenario:
     leader_data = data['leader']
     if not isinstance(leader_data, dict):
         raise ConfigError('leader', 'expected a mapping')
-    trajectory = leader_data.get('trajectory')
-    if trajectory not in LEADER_KEYS:
+    if 'trajectory' not in leader_data:
+        raise ConfigError('leader.trajectory', 'missing required key')
+    trajectory = leader_data['trajectory']
+    if not isinstance(trajectory, str) or trajectory not in LEADER_KEYS:
         raise ConfigError('leader.trajectory', f'must be one of {list(TRAJECTORIES)}, '
                           f'got {trajectory!r}')
     leader = _build(LeaderParams, leader_data, 'leader', allowed=LEADER_KEYS[trajectory])
