@@ -1,0 +1,322 @@
+"""Plant node: owns sim time and integrates every robot (eqs 1-2) like the engine does.
+
+Per step k it publishes /clock, and per robot the measured pose, the ground truth and the
+true disturbance, all stamped ``t_k``. Pacing:
+
+- lockstep: publish step k, wait until every live follower's wheel effort stamped ``t_k``
+  has arrived, integrate to k+1 (``core.model.integrate`` with ``wheel_to_body`` of the
+  efforts, exactly as ``core.engine.run``), repeat. A follower silent for
+  ``follower_timeout`` wall seconds is no longer waited for (its last effort is held).
+- realtime: a wall-clock timer at the control period; each tick integrates with the
+  latest effort of each follower (zero-order hold); an effort of step k-1 that has not
+  arrived by tick k is a deadline miss.
+
+Before step 0 it waits on the ROS graph until every expected endpoint is there (see
+:meth:`PlantNode.missing_endpoints`), then runs the scenario's steps (or ``duration``) and
+exits 0, printing a one-line JSON summary on stdout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from formation_control import bag
+from formation_control.core import engine, model
+from formation_control.core.angles import wrap, yaw_to_quaternion
+from formation_control.core.params import ConfigError, Scenario
+from formation_control.nodes import common
+from formation_control.nodes.common import (
+    CLOCK_TOPIC,
+    EXIT_GRAPH_TIMEOUT,
+    EXIT_OK,
+    LEADER_NODE,
+    LEADER_TOPIC,
+    PLANT_NODE,
+    RECORDER_NODE,
+    FormationNode,
+    follower_fqn,
+    robot_topic,
+    to_bool,
+    to_float,
+)
+
+#: How often the graph (before step 0) and the follower timeouts are checked [s].
+CHECK_PERIOD_S = 0.02
+
+
+class PlantNode(FormationNode):
+    """Simulated robots of a scenario, stepped in lockstep with the followers or in real time."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Read the parameters, create the topics and start waiting for the graph."""
+        super().__init__(PLANT_NODE, **kwargs)
+        scn = self.scenario_parameter()
+        self.mode = self.mode_parameter()
+        duration = to_float('duration', self.parameter(
+            'duration', 0.0, 'simulated time to run [s]; 0: the scenario\'s duration'))
+        if duration < 0:
+            raise ConfigError('duration', f'must be >= 0, got {duration}')
+        if duration > 0:
+            scn = scn.replace(scenario=dataclasses.replace(scn.scenario, duration=duration))
+        self.wait_for_recorder = to_bool('wait_for_recorder', self.parameter(
+            'wait_for_recorder', False, 'wait for the recorder\'s subscriptions before step 0'))
+        self.graph_timeout = to_float('graph_timeout', self.parameter(
+            'graph_timeout', 60.0, 'wall seconds to wait for the ROS graph before step 0'))
+        self.follower_timeout = to_float('follower_timeout', self.parameter(
+            'follower_timeout', 2.0, 'lockstep: wall seconds after which a silent follower '
+            'is no longer waited for (its last effort is held)'))
+        for name in ('graph_timeout', 'follower_timeout'):
+            if getattr(self, name) <= 0:
+                raise ConfigError(name, f'must be positive, got {getattr(self, name)}')
+
+        self.scn: Scenario = scn
+        self.ids = scn.robot_ids
+        self.period = scn.scenario.control_period
+        self.period_ns = common.period_ns_of(scn)
+        self.steps = scn.steps
+        n = len(self.ids)
+        self.truth = engine.initial_truth(
+            np.array([f.initial_pose for f in scn.followers], dtype=float))
+        self.coeffs = engine.disturbance_coefficients(scn)
+        self.effort = np.zeros((n, 2))          # held wheel efforts, one row per follower
+        self.effort_step = np.full(n, -1)       # step of the effort last received
+        self.k = -1                             # step last published
+        self.live = [True] * n
+        self._awaited: set[int] = set()         # lockstep: live followers without effort k
+        self.deadline_misses = [0] * n
+        self.dropped = [0] * n
+        self._started_wait = time.monotonic()
+        self._step_published_at = 0.0
+        self._run_started = 0.0
+        self._tick_timer = None
+        self.summary: dict | None = None
+
+        self._pose_encoder = common.PoseEncoder()
+        self._truth_encoders = [common.OdometryEncoder(f'robot_{rid}') for rid in self.ids]
+        self._vector_encoder = common.Vector3Encoder()
+        # the core compiles its integrator on first use: before the graph, not in step 0
+        self._integrate()
+        self._clock_pub = self.stream_publisher(common.ClockMsg, CLOCK_TOPIC)
+        self._scenario_pub = self.create_publisher(String, common.SCENARIO_TOPIC,
+                                                   common.scenario_qos())
+        self._flush_publishers.append(self._scenario_pub)
+        self._pose_pubs = [self.stream_publisher(common.PoseStamped, robot_topic(i, 'pose'))
+                           for i in self.ids]
+        self._truth_pubs = [self.stream_publisher(common.Odometry,
+                                                  robot_topic(i, 'ground_truth'))
+                            for i in self.ids]
+        self._disturbance_pubs = [self.stream_publisher(common.Vector3Stamped,
+                                                        robot_topic(i, 'disturbance'))
+                                  for i in self.ids]
+        for index, rid in enumerate(self.ids):
+            self.stream_subscription(JointState, robot_topic(rid, 'wheel_effort'),
+                                     lambda data, index=index: self._on_effort(index, data))
+        # latched: a recorder or a late `ros2 topic echo` still gets the scenario
+        self._scenario_pub.publish(String(data=bag.scenario_to_yaml(scn.to_dict())))
+        self._check_timer = self.steady_timer(CHECK_PERIOD_S, self._check)
+        shown = self.ids if n <= 10 else '[' + ', '.join(map(str, self.ids[:10])) + ', ...]'
+        self.get_logger().info(
+            f'{self.mode} plant for {n} followers {shown}, {self.steps} steps of '
+            f'{self.period} s; waiting for the graph')
+
+    # -- graph -----------------------------------------------------------------------------
+    def expected_endpoints(self) -> list[tuple[str, str, str]]:
+        """Return the endpoints the run needs: (``'publisher'``/``'subscription'``, topic, node).
+
+        Nodes by fully qualified name. The follower edges are the scenario's: follower i
+        subscribes /robot_j/leader_estimate of each graph neighbour j, and /leader/state
+        only if a_i0 > 0.
+        """
+        scn = self.scn
+        leader, recorder = '/' + LEADER_NODE, '/' + RECORDER_NODE
+        want: list[tuple[str, str, str]] = [
+            ('subscription', CLOCK_TOPIC, leader),
+            ('publisher', LEADER_TOPIC, leader),
+        ]
+        for rid in self.ids:
+            me = follower_fqn(rid)
+            want.append(('subscription', robot_topic(rid, 'pose'), me))
+            want.append(('publisher', robot_topic(rid, 'wheel_effort'), me))
+            want.append(('publisher', robot_topic(rid, 'leader_estimate'), me))
+            for j in scn.neighbours_of(rid):
+                want.append(('subscription', robot_topic(j, 'leader_estimate'), me))
+            if scn.follower(rid).leader_link > 0:
+                want.append(('subscription', LEADER_TOPIC, me))
+        if self.wait_for_recorder:
+            for topic in common.run_topics(scn):
+                want.append(('subscription', topic, recorder))
+        return want
+
+    def missing_endpoints(self) -> list[str]:
+        """Describe the expected endpoints not (yet) in the ROS graph."""
+        seen: dict[tuple[str, str], set[str]] = {}
+        missing = []
+        for kind, topic, node in self.expected_endpoints():
+            key = (kind, topic)
+            if key not in seen:
+                infos = (self.get_subscriptions_info_by_topic(topic) if kind == 'subscription'
+                         else self.get_publishers_info_by_topic(topic))
+                seen[key] = {common.fqn(info.node_name, info.node_namespace) for info in infos}
+            if node not in seen[key]:
+                missing.append(f'{kind} of node {node!r} on {topic}')
+        return missing
+
+    def _check(self) -> None:
+        now = time.monotonic()
+        if self.k < 0 and self._tick_timer is None:
+            missing = self.missing_endpoints()
+            if not missing:
+                self._start(now)
+            elif now - self._started_wait > self.graph_timeout:
+                self.get_logger().error(
+                    f'the ROS graph is incomplete after {self.graph_timeout} s; missing: '
+                    + '; '.join(missing))
+                self.exit_code = EXIT_GRAPH_TIMEOUT
+            return
+        if self.mode == 'lockstep' and self.exit_code is None:
+            self._check_silent(now)
+
+    def _start(self, now: float) -> None:
+        self.get_logger().info(f'graph complete after {now - self._started_wait:.2f} s; '
+                               'starting')
+        self._run_started = time.monotonic()
+        if self.mode == 'lockstep':
+            self._publish_step(0)
+        else:
+            self._check_timer.cancel()    # no follower timeouts: the clock does not wait
+            self._tick_timer = self.steady_timer(self.period, self._tick)
+            self._tick()
+
+    # -- stepping --------------------------------------------------------------------------
+    def _publish_step(self, k: int) -> None:
+        self.k = k
+        t_ns = k * self.period_ns
+        truth = self.truth
+        # the pose a follower decodes equals engine.measure(truth): wrap, then quaternion
+        qz, qw = yaw_to_quaternion(wrap(truth[:, 2]))
+        disturbance = model.disturbance(self.coeffs, k * self.period)
+        self._clock_pub.publish(common.encode_clock(t_ns))
+        for n in range(len(self.ids)):
+            self._pose_pubs[n].publish(self._pose_encoder.encode(
+                t_ns, truth[n, 0], truth[n, 1], qz[n], qw[n]))
+            self._truth_pubs[n].publish(self._truth_encoders[n].encode(t_ns, truth[n]))
+            self._disturbance_pubs[n].publish(self._vector_encoder.encode(t_ns, disturbance[n]))
+        self._awaited = {n for n, live in enumerate(self.live) if live}
+        self._step_published_at = time.monotonic()
+
+    def _integrate(self) -> np.ndarray:
+        """Return the true states of step k+1: from step k with the held efforts (ZOH)."""
+        return model.integrate(self.scn.robot, self.truth, model.wheel_to_body(self.effort),
+                               self.coeffs, self.k * self.period, self.period,
+                               self.scn.scenario.plant_substeps)
+
+    def _on_effort(self, n: int, data: bytes) -> None:
+        if self.exit_code is not None:
+            return
+        try:
+            t_ns, effort = common.decode_wheel_effort(data)
+        except common.CDR_ERRORS:
+            effort = np.full(2, np.nan)
+        if not common.all_finite(effort):
+            self.dropped[n] += 1
+            return
+        k = common.step_of(t_ns, self.period_ns)
+        if self.mode == 'realtime':
+            if k > self.effort_step[n]:
+                self.effort[n] = effort
+                self.effort_step[n] = k
+            return
+        # lockstep: only the effort of the current step counts (older ones are repeats
+        # from a transient-local history)
+        if k != self.k or self.effort_step[n] == k:
+            return
+        self.effort[n] = effort
+        self.effort_step[n] = k
+        self._awaited.discard(n)
+        if not self.live[n]:
+            self.live[n] = True
+            self.get_logger().warn(f'follower {self.ids[n]} is back at step {k}')
+        self._advance_if_complete()
+
+    def _advance_if_complete(self) -> None:
+        if self._awaited:
+            return
+        k = self.k
+        if k + 1 >= self.steps:
+            self._finish()
+            return
+        self.truth = self._integrate()
+        self._publish_step(k + 1)
+
+    def _check_silent(self, now: float) -> None:
+        if self.k < 0 or now - self._step_published_at < self.follower_timeout:
+            return
+        silent = sorted(self._awaited)
+        if not silent:
+            return
+        for n in silent:
+            self.live[n] = False
+        self._awaited.clear()
+        self.get_logger().error(
+            f'no wheel effort of step {self.k} from follower(s) '
+            f'{[self.ids[n] for n in silent]} for {self.follower_timeout} s; no longer '
+            'waiting for them (holding their last effort)')
+        self._advance_if_complete()
+
+    def _tick(self) -> None:
+        if self.exit_code is not None:
+            return
+        if self.k < 0:
+            self._publish_step(0)
+            return
+        k = self.k
+        for n in range(len(self.ids)):
+            if self.effort_step[n] < k:
+                self.deadline_misses[n] += 1
+        if k + 1 >= self.steps:
+            self._finish()
+            return
+        self.truth = self._integrate()
+        self._publish_step(k + 1)
+
+    def _finish(self) -> None:
+        wall = time.monotonic() - self._run_started
+        sim = (self.steps - 1) * self.period
+        summary = {
+            'mode': self.mode,
+            'steps': self.steps,
+            'sim_s': sim,
+            'wall_s': wall,
+            'real_time_factor': sim / wall if wall > 0 else None,
+            'robot_ids': self.ids,
+            'deadline_misses': dict(zip(map(str, self.ids), self.deadline_misses, strict=True)),
+            'dropped_efforts': dict(zip(map(str, self.ids), self.dropped, strict=True)),
+            'not_waited_for': [rid for rid, live in zip(self.ids, self.live, strict=True)
+                               if not live],
+        }
+        misses = ''
+        if self.mode == 'realtime':
+            misses = f', deadline misses {summary["deadline_misses"]}'
+        self.get_logger().info(f'done: {self.steps} steps, {sim:.3f} s sim in {wall:.3f} s '
+                               f'wall (real-time factor {sim / max(wall, 1e-9):.3g}){misses}')
+        common.print_summary(summary)
+        if self._tick_timer is not None:
+            self._tick_timer.cancel()
+        self._check_timer.cancel()
+        self.summary = summary
+        self.exit_code = EXIT_OK
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the plant node; return its exit status."""
+    return common.run_node(PlantNode, args, PLANT_NODE)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
