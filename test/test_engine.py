@@ -127,3 +127,18 @@ def test_formation_holds_on_other_trajectories(trajectory):
         scn = scn.replace(followers=followers)
     run = engine.run(scn)
     assert errors_after(run, 25.0).max() < 0.1
+
+
+def test_follower_skipping_a_step_carries_its_estimates_over_the_gap():
+    scn = SCN.replace(scenario=dataclasses.replace(SCN.scenario, duration=1.0))
+    reference = engine.run(scn)
+    f = Follower(scn, 1)
+    pose = reference.pose[:, 0]
+    for k in range(10):
+        f.step(k, pose[k], engine.leader_message(scn, k), {})
+    with pytest.raises(ValueError, match='step 9 after step 9'):
+        f.step(9, pose[9], None, {})
+    out = f.step(12, pose[12], None, {})         # steps 10 and 11 lost: leader unheard too
+    assert np.all(np.isfinite(out.effort))
+    # the leader estimate was carried forward along its own velocity, not frozen
+    assert out.leader_estimate[0] > reference.leader_estimate[9, 0, 0]

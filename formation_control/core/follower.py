@@ -73,13 +73,15 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
                   leader: np.ndarray, leader_gain: np.ndarray, neighbours: np.ndarray,
                   weights: np.ndarray, offset: np.ndarray,
                   noise: np.ndarray | None = None,
-                  neighbour_age: np.ndarray | None = None) -> FollowerOutput:
+                  neighbour_age: np.ndarray | None = None, gap: int = 1) -> FollowerOutput:
     """Advance follower(s) by control step k in place and return what they publish.
 
     pose (S, 3) measured; leader (S, 5) leader state k (ignored where leader_gain is 0);
     neighbours (S, D, 5) the neighbours' published E_j[k-1], weights (S, D) their a_ij
     (0 where absent); offset (S, 2); noise (S, 5) added to the published estimate;
-    neighbour_age (S, D) how old each neighbour estimate is [s] (default: one period).
+    neighbour_age (S, D) how old each neighbour estimate is [s] (default: one period);
+    gap: steps since this follower's previous step (more than 1 when inputs were lost in a
+    realtime run: the observer predicts, and the own estimate is carried, over the gap).
     """
     period = scn.scenario.control_period
     t = k * period
@@ -90,7 +92,7 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
     if variant.observer == 'eso':
         xhat = state.xhat
         if k > 0:
-            xhat = observer.predict(scn.robot, xhat, state.tau_body, period)
+            xhat = observer.predict(scn.robot, xhat, state.tau_body, gap * period)
         xhat = observer.correct(xhat, pose, g.observer, period)
     else:
         xhat = observer.pose_difference(state.last_pose if k > 0 else None, pose, period)
@@ -99,6 +101,8 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
 
     # 2. distributed estimator
     own = state.estimate
+    if gap > 1:    # the estimate was advanced one period at the last step; carry the rest
+        own = estimator.predict_estimate(own, (gap - 1) * period)
     if k == 0:
         weights = np.zeros_like(weights)
         # A follower that hears the leader starts from the leader's pose; the velocity
@@ -161,25 +165,32 @@ class Follower:
         return self.leader_link > 0
 
     def step(self, k: int, pose: np.ndarray, leader: np.ndarray | None,
-             neighbour_estimates: dict[int, np.ndarray]) -> FollowerOutput:
+             neighbour_estimates: dict[int, np.ndarray],
+             neighbour_ages: dict[int, float] | None = None) -> FollowerOutput:
         """Compute step k from pose k, leader state k and the neighbours' estimates k-1.
 
         A neighbour missing from ``neighbour_estimates`` is left out of this step's
-        consensus; so is the leader when ``leader`` is None (the follower then relies on
-        its own prediction of the leader).
+        consensus; so is the leader when ``leader`` is None (the follower then drives on
+        its own prediction of the leader, from its last v_hat0 and omega_hat0).
+        ``neighbour_ages`` [s] says how old each estimate is (default: one period). Steps
+        must increase; a step may skip ahead (lost inputs in a realtime run).
         """
-        if k != self.step_index + 1:
+        if k <= self.step_index:
             raise ValueError(f'robot {self.robot_id}: step {k} after step {self.step_index}')
+        gap = k - self.step_index if self.step_index >= 0 else 1
         pose = np.asarray(pose, dtype=float)
         if self._state is None:
             self._state = initial_state(pose, self.offset)
         ids = list(self.neighbours)
         values = np.zeros((len(ids), 5))
         weights = np.zeros(len(ids))
+        ages = np.full(len(ids), self.scenario.scenario.control_period)
         for n, j in enumerate(ids):
             if j in neighbour_estimates:
                 values[n] = neighbour_estimates[j]
                 weights[n] = self.neighbours[j]
+                if neighbour_ages is not None and j in neighbour_ages:
+                    ages[n] = neighbour_ages[j]
         gain = np.array(self.leader_link if leader is not None else 0.0)
         leader_arr = np.zeros(5) if leader is None else np.asarray(leader, dtype=float)
         noise = None
@@ -187,6 +198,6 @@ class Follower:
         if std > 0:
             noise = self._noise.normal(0.0, std, size=5)
         out = follower_step(self.scenario, self._state, k, pose, leader_arr, gain, values,
-                            weights, self.offset, noise)
+                            weights, self.offset, noise, neighbour_age=ages, gap=gap)
         self.step_index = k
         return out
