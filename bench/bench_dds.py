@@ -1,0 +1,166 @@
+"""Benchmark of the DDS run (a script, not a test).
+
+In one run, so that the ratios compare on a shared machine:
+- lockstep real-time factor of the paper scenario: separate processes and single process,
+  with the in-process engine measured right before (the ratio is reported);
+- realtime mode at 100 Hz for N = 3, 10, 30 followers: deadline misses, pose-to-effort
+  latency (median, p99) where the plant reports it, and CPU seconds and peak memory per
+  follower process (sampled from /proc while the run goes).
+Writes bench/results_dds.json and prints a table. Every run is local to this host
+(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on its own ROS_DOMAIN_ID.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import yaml
+
+from formation_control.core import engine
+from formation_control.core.params import load_scenario, validate
+from formation_control.core.scenarios import team_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SUMMARY_PREFIX = 'FORMATION_PLANT_SUMMARY '
+CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
+
+
+def children_of(pid: int) -> list[int]:
+    """All descendants of a process (from /proc/<pid>/task/*/children)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f'/proc/{p}/task').glob('*'):
+            try:
+                kids = [int(x) for x in (task / 'children').read_text().split()]
+            except OSError:
+                continue
+            out.extend(kids)
+            todo.extend(kids)
+    return out
+
+
+def sample(pid: int) -> tuple[str, float, int] | None:
+    """Return (command line, CPU seconds, resident kB) of a process, or None if gone."""
+    try:
+        cmd = Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode()
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        cpu = (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+        rss = 0
+        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+            if line.startswith('VmRSS:'):
+                rss = int(line.split()[1])
+        return cmd, cpu, rss
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def run_orchestrator(config: Path, mode: str, domain: int, extra: list[str], log_dir: Path
+                     ) -> dict:
+    """Run `formation-control run`, sample its followers, return the plant summary + usage."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_LOG_DIR=str(log_dir / 'ros'))
+    cmd = [sys.executable, '-m', 'formation_control', 'run', '--config', str(config),
+           '--mode', mode, '--domain-id', str(domain), '--log-dir', str(log_dir), *extra]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    usage: dict[int, tuple[str, float, int]] = {}
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.is_set():
+            for child in children_of(proc.pid):
+                got = sample(child)
+                if got is not None and 'follower' in got[0]:
+                    old = usage.get(child)
+                    usage[child] = (got[0], got[1], max(got[2], old[2] if old else 0))
+            done.wait(0.2)
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    output, _ = proc.communicate()
+    done.set()
+    watcher.join()
+    if proc.returncode != 0:
+        raise RuntimeError(f'run failed ({proc.returncode}):\n{output[-2000:]}')
+    summary = None
+    for path in log_dir.glob('*.out'):
+        for line in path.read_text().splitlines():
+            if line.startswith(SUMMARY_PREFIX):
+                summary = json.loads(line[len(SUMMARY_PREFIX):])
+    if summary is None:
+        raise RuntimeError(f'no plant summary in {log_dir}')
+    followers = [u for u in usage.values() if 'formation_control.nodes' in u[0]
+                 or 'follower_node' in u[0]]
+    if followers:
+        summary['cpu_s_per_follower'] = sum(u[1] for u in followers) / len(followers)
+        summary['peak_rss_mb_per_follower'] = max(u[2] for u in followers) / 1024
+    return summary
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--quick', action='store_true', help='fewer and shorter runs')
+    parser.add_argument('--out', default=str(ROOT / 'bench' / 'results_dds.json'))
+    args = parser.parse_args()
+    paper_path = ROOT / 'config' / 'paper.yaml'
+    paper = load_scenario(paper_path)
+    domain = 150 + os.getpid() % 50
+    results: dict = {}
+    with tempfile.TemporaryDirectory(prefix='fc_bench_dds_') as tmp:
+        tmp_path = Path(tmp)
+        engine.run(paper, duration=0.1)
+        started = time.perf_counter()
+        engine.run(paper)
+        engine_wall = time.perf_counter() - started
+        results['engine'] = {'wall_s': engine_wall,
+                             'real_time_factor': paper.scenario.duration / engine_wall}
+        for name, extra in (('separate', []), ('single_process', ['--single-process'])):
+            s = run_orchestrator(paper_path, 'lockstep', domain, extra, tmp_path / name)
+            s['engine_over_dds_speed_ratio'] = s['wall_s'] / engine_wall
+            results[f'lockstep_{name}'] = s
+            domain += 1
+        results['realtime'] = []
+        sizes = (3, 10) if args.quick else (3, 10, 30)
+        for n in sizes:
+            scn = paper if n == 3 else validate(team_scenario(paper, n, seed=n))
+            duration = 5.0 if args.quick else 10.0
+            config = tmp_path / f'team_{n}.yaml'
+            config.write_text(yaml.safe_dump(scn.to_dict(), sort_keys=False))
+            s = run_orchestrator(config, 'realtime', domain, ['--duration', str(duration)],
+                                 tmp_path / f'realtime_{n}')
+            misses = sum(s['deadline_misses'].values())
+            s['followers'] = n
+            s['deadline_miss_percent'] = 100.0 * misses / (n * s['steps'])
+            results['realtime'].append(s)
+            domain += 1
+    Path(args.out).write_text(json.dumps(results, indent=2) + '\n')
+
+    e = results['engine']
+    print(f"in-process engine: paper 30 s in {e['wall_s']:.2f} s, real-time factor "
+          f"{e['real_time_factor']:.1f}")
+    for name in ('separate', 'single_process'):
+        s = results[f'lockstep_{name}']
+        print(f"lockstep {name:>14}: real-time factor {s['real_time_factor']:.2f} "
+              f"({s['engine_over_dds_speed_ratio']:.1f}x slower than the engine)")
+    print('\nrealtime 100 Hz:   N  misses[%]  latency p50/p99 [ms]  CPU s/follower  RSS MB')
+    for s in results['realtime']:
+        lat = s.get('latency_ms') or {}
+        lat_text = f"{lat.get('p50', float('nan')):.2f}/{lat.get('p99', float('nan')):.2f}"
+        print(f"{'':>17}{s['followers']:>4} {s['deadline_miss_percent']:>9.3f} "
+              f"{lat_text:>21} {s.get('cpu_s_per_follower', float('nan')):>15.2f} "
+              f"{s.get('peak_rss_mb_per_follower', float('nan')):>7.1f}")
+    print(f'\nwrote {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
