@@ -6,7 +6,7 @@ from setuptools import find_packages, setup
 
 PACKAGE_NAME = 'formation_control'
 
-NODE_EXECUTABLES = ('leader_node', 'follower_node', 'plant_node', 'recorder_node')
+NODE_EXECUTABLES = ('leader_node', 'follower_node', 'plant_node', 'recorder_node', 'markers_node')
 
 
 def _data_files() -> list[tuple[str, list[str]]]:
@@ -15,7 +15,7 @@ def _data_files() -> list[tuple[str, list[str]]]:
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE_NAME}']),
         (f'share/{PACKAGE_NAME}', ['package.xml']),
     ]
-    config = sorted(glob('config/*.yaml') + glob('config/*.rviz'))
+    config = sorted(glob('config/*.yaml') + glob('config/*.rviz') + glob('config/*.xml'))
     if config:
         files.append((f'share/{PACKAGE_NAME}/config', config))
     return files

@@ -1,8 +1,11 @@
-"""The ``formation-control`` command: simulate, compare, report, run, demo.
+"""The ``formation-control`` command: simulate, compare, report, run, demo and ROS tools.
 
 ``simulate``, ``compare`` and ``report`` need no ROS: they run the in-process engine and
-read or write bags with the ``rosbags`` library. ``run`` and ``demo`` start the ROS 2
-nodes as separate processes over DDS (rclpy is imported only there).
+read or write bags with the ``rosbags`` library; ``params`` writes a ROS params file (it
+needs no running system).
+``run`` and ``demo`` start the ROS 2 nodes as separate processes over DDS; ``record``,
+``replay`` and ``graph`` are one ROS 2 node each on a live system (rclpy is imported only
+when one of these runs). These three also take ROS arguments after ``--ros-args``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 
 from formation_control.core.params import ConfigError, Scenario, load_scenario
 from formation_control.core.recording import RunArrays
+from formation_control.ros_session import split_ros_args
 
 #: The paper's comparisons (section 4): variant name -> changes to the scenario's variant.
 VARIANTS: dict[str, dict] = {
@@ -183,10 +187,39 @@ def cmd_demo(args: argparse.Namespace) -> int:
     status = orchestrator.run(run_args)
     if status != 0:
         return status
-    compare_args = argparse.Namespace(config=args.config, out=str(out / 'compare'),
+    compare_args = argparse.Namespace(config=args.config or str(default_config()),
+                                      out=str(out / 'compare'),
                                       duration=args.duration, storage=args.storage,
                                       noise_std=0.05)
     return cmd_compare(compare_args)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    """Record a live ROS 2 system to a bag (see record)."""
+    from formation_control import record
+    return record.record(args)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Republish a bag's messages with their timing (see replay)."""
+    from formation_control import replay
+    return replay.replay(args)
+
+
+def cmd_graph(args: argparse.Namespace) -> int:
+    """Compare the live ROS graph with the configured topology (see graph_check)."""
+    from formation_control import graph_check
+    return graph_check.check(args)
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    """Write the ROS 2 params file of a scenario (see params_file)."""
+    from formation_control import params_file
+    return params_file.write(args)
+
+
+#: Subcommands that accept ROS arguments after ``--ros-args``.
+ROS_ARGS_COMMANDS = ('record', 'replay', 'graph')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -237,11 +270,33 @@ def _add_ros_commands(sub, common: Callable) -> None:
     p.add_argument('--out', default='out/demo', help='output directory')
     p.set_defaults(func=cmd_demo)
 
+    from formation_control import graph_check, params_file, record, replay
+
+    p = sub.add_parser('record', help='record a live ROS 2 system to a rosbag2 bag (raw)')
+    record.add_arguments(p)
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser('replay', help='republish a bag\'s messages with their original timing')
+    replay.add_arguments(p)
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser('graph', help='check the live ROS graph against the configured topology')
+    graph_check.add_arguments(p, str(default_config()))
+    p.set_defaults(func=cmd_graph)
+
+    p = sub.add_parser('params', help='write the ROS 2 params file of a scenario')
+    params_file.add_arguments(p, str(default_config()))
+    p.set_defaults(func=cmd_params)
+
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``formation-control`` console script."""
     parser = build_parser()
+    argv, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    if ros_args and args.command not in ROS_ARGS_COMMANDS:
+        parser.error(f'--ros-args is only accepted by {", ".join(ROS_ARGS_COMMANDS)}')
+    args.ros_args = ros_args
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:

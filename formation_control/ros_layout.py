@@ -35,10 +35,11 @@ NODE_EXECUTABLES: tuple[str, ...] = (
     'follower_node',
     'plant_node',
     'recorder_node',
+    'markers_node',
 )
 
 #: Glob patterns (relative to the source tree) of files installed to share/<pkg>/config.
-CONFIG_PATTERNS: tuple[str, ...] = ('config/*.yaml', 'config/*.rviz')
+CONFIG_PATTERNS: tuple[str, ...] = ('config/*.yaml', 'config/*.rviz', 'config/*.xml')
 
 
 def default_source() -> Path:

@@ -1,0 +1,331 @@
+"""``formation-control replay``: republish a bag's messages with their original timing.
+
+Like ``ros2 bag play``: the CDR bytes of each message go out as they are (rclpy
+``Publisher.publish(bytes)``; nothing is deserialised), in the bag's timestamp order, a
+message of bag time ``t`` at wall time ``start + (t - t_bag_start) / rate`` on the steady
+clock. Each topic gets a publisher of its recorded type with the QoS its recorded
+publishers offered (``metadata.yaml``; reliable and transient local if any of them was,
+keep last ``max(recorded depth, 100)``), so the subscribers that matched the original
+publishers match the replay.
+
+``--clock`` publishes /clock (rosgraph_msgs/Clock, reliable, transient local: it matches
+rclpy's sim-time subscription and this package's nodes) with every new bag timestamp of
+the whole bag just before the messages of that time, so sim-time nodes follow the bag's
+time; a /clock recorded in the bag is then not republished. ``--loop`` starts again at
+the end (time jumps back). ``--wait-for-subscribers [TOPIC ...]`` first waits until each
+of these topics (default: every replayed one) has a matched subscription and every
+subscription the ROS graph shows on it is matched, so that what is listening does not
+miss the start (``ros2 topic pub --wait-matching-subscriptions`` does the like).
+
+Ending: at the end of the bag (unless ``--loop``), Ctrl-C or SIGTERM; the reliable
+publishers then wait (bounded) until their subscribers acknowledged everything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from rosbags.rosbag2 import Reader
+
+from formation_control.core.params import ConfigError
+from formation_control.ros_session import add_ros_arguments, effective_domain_id
+
+CLOCK_TOPIC = '/clock'
+CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+#: Keep-last depth of a replay publisher unless the bag recorded a deeper one.
+MIN_DEPTH = 100
+#: Longest single wait of the playback loop [s] (how fast a stop request is seen).
+MAX_WAIT_S = 0.1
+#: Wall seconds the reliable publishers wait for acknowledgements at the end.
+ACK_TIMEOUT_S = 5.0
+#: Default of ``--wait-timeout``.
+WAIT_TIMEOUT_S = 30.0
+
+DEFAULT_NODE_NAME = 'bag_player'
+
+_NS_PER_S = 1_000_000_000
+
+
+def _log(message: str, stream: Any = None) -> None:
+    print(f'formation-control replay: {message}', file=stream or sys.stdout, flush=True)
+
+
+# -- pure helpers (no rclpy) ----------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class TopicQos:
+    """The QoS a replay publisher offers: what the recorded publishers offered, merged."""
+
+    reliable: bool = True
+    transient_local: bool = False
+    depth: int = MIN_DEPTH
+
+
+def merged_qos(offered: Iterable[Any]) -> TopicQos:
+    """Merge recorded ``rosbags`` Qos profiles into one that every recorded reader matches.
+
+    Reliable if any recorded publisher was (a reliable writer also serves best-effort
+    readers), transient local likewise, depth the deepest recorded (at least MIN_DEPTH:
+    discovered profiles record depth 0). No profile at all: reliable, volatile.
+    """
+    offered = list(offered)
+    if not offered:
+        return TopicQos()
+    return TopicQos(
+        reliable=any(q.reliability.name == 'RELIABLE' for q in offered),
+        transient_local=any(q.durability.name == 'TRANSIENT_LOCAL' for q in offered),
+        depth=max([MIN_DEPTH, *(int(q.depth) for q in offered)]))
+
+
+def playback_offset(t_ns: int, start_ns: int, rate: float) -> float:
+    """Wall seconds after the start of a pass at which a message of bag time ``t_ns`` goes out."""
+    return max(0, t_ns - start_ns) / _NS_PER_S / rate
+
+
+def clock_cdr(t_ns: int) -> bytes:
+    """Serialise a rosgraph_msgs/Clock of time ``t_ns`` (little-endian CDR)."""
+    sec, nanosec = divmod(int(t_ns), _NS_PER_S)
+    return b'\x00\x01\x00\x00' + sec.to_bytes(4, 'little', signed=True) + nanosec.to_bytes(
+        4, 'little')
+
+
+def select_connections(connections: Sequence[Any], topics: Sequence[str] | None,
+                       clock: bool) -> list[Any]:
+    """Return the bag connections to republish (ConfigError for a topic not in the bag).
+
+    With ``clock``, a recorded /clock is left out: the generated one replaces it.
+    """
+    present = sorted({c.topic for c in connections})
+    if topics:
+        missing = [t for t in topics if t not in present]
+        if missing:
+            raise ConfigError('--topics', f'not in the bag: {", ".join(missing)}; the bag has '
+                              f'{", ".join(present)}')
+    chosen = [c for c in connections if not topics or c.topic in topics]
+    if clock:
+        chosen = [c for c in chosen if c.topic != CLOCK_TOPIC]
+    return chosen
+
+
+# -- the player -----------------------------------------------------------------------------
+
+
+class Player:
+    """Publishers of one bag's topics on an rclpy node, and the playback loop."""
+
+    def __init__(self, node: Any, executor: Any, reader: Reader, connections: Sequence[Any],
+                 clock: bool) -> None:
+        """Create one publisher per replayed topic (and /clock with ``clock``)."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from formation_control.nodes import common
+
+        self.node, self.executor, self.reader = node, executor, reader
+        self.publishers: dict[int, Any] = {}          # connection id -> publisher
+        self.by_topic: dict[str, Any] = {}
+        self.skipped: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+        for conn in connections:
+            if conn.topic in self.by_topic:           # one topic in several storages
+                self.publishers[conn.id] = self.by_topic[conn.topic]
+                continue
+            try:
+                msg_class = common.message_class(conn.msgtype)
+            except (ImportError, AttributeError) as exc:
+                self.skipped[conn.topic] = f'{conn.msgtype} cannot be imported: {exc}'
+                continue
+            qos = merged_qos(getattr(conn.ext, 'offered_qos_profiles', ()))
+            profile = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=qos.depth,
+                reliability=(ReliabilityPolicy.RELIABLE if qos.reliable
+                             else ReliabilityPolicy.BEST_EFFORT),
+                durability=(DurabilityPolicy.TRANSIENT_LOCAL if qos.transient_local
+                            else DurabilityPolicy.VOLATILE))
+            pub = node.create_publisher(msg_class, conn.topic, profile)
+            self.publishers[conn.id] = pub
+            self.by_topic[conn.topic] = pub
+            self.counts[conn.topic] = 0
+        self.clock_publisher = None
+        if clock:
+            self.clock_publisher = node.create_publisher(common.ClockMsg, CLOCK_TOPIC,
+                                                         common.stream_qos())
+        self.clock_count = 0
+
+    def all_publishers(self) -> list[tuple[str, Any]]:
+        """(topic, publisher) of every publisher, /clock included."""
+        pubs = list(self.by_topic.items())
+        if self.clock_publisher is not None:
+            pubs.append((CLOCK_TOPIC, self.clock_publisher))
+        return pubs
+
+    def unmatched(self, topics: Sequence[str]) -> list[str]:
+        """Of ``topics``, those without a matched subscription or with one unmatched.
+
+        A subscription is unmatched when the ROS graph shows more subscriptions on the
+        topic than its publisher has matched (discovery and matching are not one event).
+        """
+        pubs = dict(self.all_publishers())
+        left = []
+        for topic in topics:
+            matched = pubs[topic].get_subscription_count()
+            if matched == 0 or matched < self.node.count_subscribers(topic):
+                left.append(topic)
+        return left
+
+    def wait_for_subscribers(self, topics: Sequence[str], stop: Any, timeout_s: float
+                             ) -> list[str]:
+        """Spin until :meth:`unmatched` is empty, the timeout or a stop; return what is left."""
+        deadline = time.monotonic() + timeout_s
+        while not stop.is_set():
+            left = self.unmatched(topics)
+            if not left or time.monotonic() >= deadline:
+                return left
+            self.executor.spin_once(timeout_sec=0.05)
+        return []
+
+    def _wait_until(self, due: float, stop: Any) -> bool:
+        """Spin until the steady clock reaches ``due``; False if a stop came first."""
+        while True:
+            if stop.is_set():
+                return False
+            remaining = due - time.monotonic()
+            if remaining <= 0:
+                return True
+            self.executor.spin_once(timeout_sec=min(remaining, MAX_WAIT_S))
+
+    def play_once(self, rate: float, stop: Any) -> bool:
+        """Play the bag once from now; return False if stopped before the end."""
+        start_ns = self.reader.start_time
+        began = time.monotonic()
+        last_clock = None
+        # with --clock every message of the bag is the time line; only ours are published
+        wanted = () if self.clock_publisher is not None else [
+            c for c in self.reader.connections if c.id in self.publishers]
+        for conn, t_ns, data in self.reader.messages(connections=wanted):
+            if not self._wait_until(began + playback_offset(t_ns, start_ns, rate), stop):
+                return False
+            if self.clock_publisher is not None and (last_clock is None or t_ns > last_clock):
+                self.clock_publisher.publish(clock_cdr(t_ns))
+                self.clock_count += 1
+                last_clock = t_ns
+            pub = self.publishers.get(conn.id)
+            if pub is not None:
+                pub.publish(bytes(data))
+                self.counts[conn.topic] += 1
+        return True
+
+    def wait_for_acks(self, timeout_s: float = ACK_TIMEOUT_S) -> None:
+        """Let every reliable publisher's subscribers acknowledge what was published."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout_s
+        for _, pub in self.all_publishers():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            with contextlib.suppress(Exception):
+                pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * _NS_PER_S)))
+
+
+# -- the command ----------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``formation-control replay`` to ``parser``."""
+    parser.add_argument('bag', type=Path, help='bag directory (with metadata.yaml)')
+    parser.add_argument('--rate', type=float, default=1.0,
+                        help='playback speed: 2 plays twice as fast (default: %(default)s)')
+    parser.add_argument('--topics', nargs='+', default=None, metavar='TOPIC',
+                        help='republish only these topics (default: every topic of the bag)')
+    parser.add_argument('--clock', action='store_true',
+                        help='publish /clock with the bag\'s timestamps (for sim-time nodes)')
+    parser.add_argument('--loop', action='store_true', help='start again at the end')
+    parser.add_argument('--wait-for-subscribers', nargs='*', default=None, metavar='TOPIC',
+                        help='before playing, wait until each of these topics (none named: '
+                        'every replayed topic) has a matched subscription and every '
+                        'subscription the graph shows on it is matched (at most '
+                        '--wait-timeout seconds)')
+    parser.add_argument('--wait-timeout', type=float, default=WAIT_TIMEOUT_S,
+                        help='wall seconds of --wait-for-subscribers (default: %(default)s)')
+    add_ros_arguments(parser, DEFAULT_NODE_NAME)
+
+
+def wait_topics(player: Player, named: Sequence[str]) -> list[str]:
+    """Topics of ``--wait-for-subscribers``: those named, else every replayed one."""
+    published = [topic for topic, _ in player.all_publishers()]
+    unknown = [t for t in named if t not in published]
+    if unknown:
+        raise ConfigError('--wait-for-subscribers', f'not replayed: {", ".join(unknown)}; '
+                          f'replayed are {", ".join(published)}')
+    return list(named) or published
+
+
+def replay(args: argparse.Namespace) -> int:
+    """Replay as ``args`` say; return the exit status (0, or 2 for a bad option or bag)."""
+    from rclpy.executors import ExternalShutdownException
+
+    from formation_control.ros_session import make_executor, ros_session
+
+    if not args.rate > 0:
+        raise ConfigError('--rate', f'must be positive, got {args.rate}')
+    if not args.wait_timeout > 0:
+        raise ConfigError('--wait-timeout', f'must be positive, got {args.wait_timeout}')
+    if not (Path(args.bag) / 'metadata.yaml').is_file():
+        raise ConfigError(str(args.bag), 'not a rosbag2 bag directory (no metadata.yaml)')
+    with Reader(args.bag) as reader:
+        connections = select_connections(reader.connections, args.topics, args.clock)
+        if not connections and not args.clock:
+            raise ConfigError('--topics', 'nothing to replay')
+        with ros_session(args) as (context, stop):
+            from rclpy.node import Node
+
+            executor = make_executor(context)
+            node = Node(args.node_name, context=context)
+            executor.add_node(node)
+            player = Player(node, executor, reader, connections, args.clock)
+            for topic, why in sorted(player.skipped.items()):
+                _log(f'not replayed: {topic}: {why}', sys.stderr)
+            duration_s = (reader.end_time - reader.start_time) / _NS_PER_S
+            _log(f'replaying {len(player.by_topic)} topics of {args.bag} '
+                 f'({duration_s:.3f} s at rate {args.rate:g}'
+                 + (', with /clock' if args.clock else '') + (', looping' if args.loop else '')
+                 + f'), ROS_DOMAIN_ID={effective_domain_id(args.domain_id)}')
+            started = time.monotonic()
+            loops = 0
+            ended_by = 'the end of the bag'
+            try:
+                if args.wait_for_subscribers is not None:
+                    left = player.wait_for_subscribers(
+                        wait_topics(player, args.wait_for_subscribers), stop,
+                        args.wait_timeout)
+                    if left:
+                        _log(f'subscriptions still unmatched after {args.wait_timeout:g} s on '
+                             f'{", ".join(left)}; playing anyway', sys.stderr)
+                started = time.monotonic()
+                while player.play_once(args.rate, stop):
+                    loops += 1
+                    if not args.loop:
+                        break
+                if stop.is_set():
+                    ended_by = stop.signal_name or 'a stop request'
+                else:
+                    player.wait_for_acks()
+            except (KeyboardInterrupt, ExternalShutdownException):
+                ended_by = 'a second signal'
+            finally:
+                wall_s = time.monotonic() - started
+                node.destroy_node()
+                executor.shutdown(timeout_sec=0)
+    published = sum(player.counts.values())
+    _log(f'stopped by {ended_by}: {published} messages on {len(player.counts)} topics'
+         + (f' and {player.clock_count} /clock' if args.clock else '')
+         + f' in {wall_s:.2f} s wall ({loops} complete pass(es))')
+    return 0
