@@ -13,6 +13,15 @@ the run the same way, so a bag being written is closed and readable.
 
 After a recorded run the metrics are computed from the bag (``DIR/bag``) and printed like
 ``simulate`` does; ``DIR/metrics.json`` and ``DIR/figures/`` are written.
+
+A process that exits while the run goes on is reported at once (name, pid, status, when,
+the tail of its stderr); the run goes on without it (the plant and its neighbours stop
+waiting for it) and ends with exit status 1. ``LOG_DIR/processes.json`` lists every
+process's name, pid and command as soon as they are started.
+
+Fault injection (README "Faults and diagnostics"): ``--faults FILE`` (network faults on the
+followers' inputs, :mod:`formation_control.faults`), ``--leader-silence START:END``,
+``--param NODE:NAME=VALUE`` (any node parameter, e.g. the test hook ``crash_at_step``).
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ import ctypes
 import dataclasses
 import json
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -63,6 +73,7 @@ class NodeProcess:
     stderr_path: Path
     process: subprocess.Popen | None = None
     stopped_by_us: bool = False
+    started_at: float | None = None
 
     @property
     def returncode(self) -> int | None:
@@ -115,6 +126,31 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--log-dir', type=Path, default=None,
                         help='where process output and ROS logs go (default: DIR/logs with '
                         '--record, else a new directory under $ROS_LOG_DIR or /tmp)')
+    faults = parser.add_argument_group('faults and robustness')
+    faults.add_argument('--faults', type=Path, default=None, metavar='FILE',
+                        help='network faults applied to what each follower receives: per '
+                        'link drop, delay, noise, partitions (YAML; see README "Faults and '
+                        'diagnostics")')
+    faults.add_argument('--estimate-qos', choices=('reliable', 'best_effort'),
+                        default='reliable',
+                        help='QoS reliability of the /robot_i/leader_estimate topics '
+                        '(default: %(default)s)')
+    faults.add_argument('--leader-silence', default=None, metavar='START:END',
+                        help='fault injection: the leader publishes nothing from START to '
+                        'END (sim seconds)')
+    faults.add_argument('--neighbour-timeout', type=float, default=None, metavar='S',
+                        help='lockstep: wall seconds after which a follower stops waiting '
+                        'for a silent neighbour or leader (default: the node\'s, 1.0)')
+    faults.add_argument('--follower-timeout', type=float, default=None, metavar='S',
+                        help='lockstep: wall seconds after which the plant stops waiting '
+                        'for a silent follower (default: the node\'s, 2.0)')
+    faults.add_argument('--param', action='append', default=[], metavar='NODE:NAME=VALUE',
+                        help='set a node parameter (NODE: plant, leader, recorder, '
+                        'follower_<id> or a node name such as /robot_2/follower; VALUE in '
+                        'YAML); repeatable')
+    faults.add_argument('--node-prefix', default=None, metavar='CMD',
+                        help='command prefix of every node process, {name} replaced by the '
+                        'process name (e.g. "taskset -c 1", "ip netns exec ns_{name}")')
 
 
 # -- set-up -------------------------------------------------------------------------------
@@ -146,7 +182,59 @@ def load_run_scenario(args: argparse.Namespace) -> Scenario:
         raise ConfigError('--domain-id', f'must be in 0..232, got {args.domain_id}')
     if args.graph_timeout <= 0:
         raise ConfigError('--graph-timeout', f'must be positive, got {args.graph_timeout}')
+    for name in ('neighbour_timeout', 'follower_timeout'):
+        value = getattr(args, name, None)
+        if value is not None and not value > 0:
+            raise ConfigError(f'--{name.replace("_", "-")}', f'must be positive, got {value}')
+    if getattr(args, 'faults', None) is not None:
+        from formation_control.faults import load_faults
+        load_faults(args.faults, scn)
+    leader_silence(args)
+    extra_parameters(args, scn)
     return scn
+
+
+def leader_silence(args: argparse.Namespace) -> tuple[float, float] | None:
+    """Parse ``--leader-silence START:END`` (sim seconds); ConfigError if malformed."""
+    text = getattr(args, 'leader_silence', None)
+    if text is None:
+        return None
+    try:
+        start, end = (float(x) for x in str(text).split(':'))
+    except ValueError:
+        raise ConfigError('--leader-silence', f'expected START:END in sim seconds, got '
+                          f'{text!r}') from None
+    if not (0 <= start < end) or end == float('inf'):
+        raise ConfigError('--leader-silence', f'expected 0 <= START < END, got {text!r}')
+    return start, end
+
+
+def _node_key(name: str, scn: Scenario) -> str:
+    """Fully qualified node name of a ``--param`` target (process or node name)."""
+    aliases = {'plant': '/plant', 'leader': '/leader', 'recorder': '/recorder'}
+    aliases.update({f'follower_{i}': f'/robot_{i}/follower' for i in scn.robot_ids})
+    known = set(aliases.values())
+    key = aliases.get(name, name if name.startswith('/') else '/' + name)
+    if key not in known:
+        raise ConfigError('--param', f'no node {name!r} in this run; nodes are '
+                          f'{sorted(aliases)} or {sorted(known)}')
+    return key
+
+
+def extra_parameters(args: argparse.Namespace, scn: Scenario) -> dict[str, dict[str, Any]]:
+    """Parse every ``--param NODE:NAME=VALUE``: node name -> {parameter: value}."""
+    out: dict[str, dict[str, Any]] = {}
+    for text in getattr(args, 'param', None) or []:
+        node, sep, rest = str(text).partition(':')
+        name, eq, value = rest.partition('=')
+        if not sep or not eq or not node or not name:
+            raise ConfigError('--param', f'expected NODE:NAME=VALUE, got {text!r}')
+        try:
+            parsed = yaml.safe_load(value)
+        except yaml.YAMLError:
+            parsed = value
+        out.setdefault(_node_key(node, scn), {})[name] = parsed
+    return out
 
 
 def node_parameters(args: argparse.Namespace, scn: Scenario, bag_path: Path | None
@@ -161,12 +249,30 @@ def node_parameters(args: argparse.Namespace, scn: Scenario, bag_path: Path | No
                    'graph_timeout': float(args.graph_timeout)},
         '/leader': {**common, 'use_sim_time': True},
     }
+    follower: dict[str, Any] = {}
+    if getattr(args, 'faults', None) is not None:
+        follower['faults'] = str(Path(args.faults).resolve())
+    if getattr(args, 'estimate_qos', 'reliable') != 'reliable':
+        follower['estimate_reliability'] = args.estimate_qos
+    if getattr(args, 'neighbour_timeout', None) is not None:
+        follower['neighbour_timeout'] = float(args.neighbour_timeout)
+    if getattr(args, 'follower_timeout', None) is not None:
+        params['/plant']['follower_timeout'] = float(args.follower_timeout)
+    silence = leader_silence(args)
+    if silence is not None:
+        params['/leader'].update(silent_from=silence[0], silent_until=silence[1])
     for robot_id in scn.robot_ids:
         params[f'/robot_{robot_id}/follower'] = {**common, 'robot_id': robot_id,
-                                                 'use_sim_time': True}
+                                                 'use_sim_time': True, **follower}
     if bag_path is not None:
         params['/recorder'] = {**common, 'bag': str(bag_path), 'storage': args.storage,
                                'use_sim_time': True}
+        if 'estimate_reliability' in follower:
+            params['/recorder']['estimate_reliability'] = follower['estimate_reliability']
+    for name, values in extra_parameters(args, scn).items():
+        if name not in params:
+            raise ConfigError('--param', f'node {name} is not started in this run')
+        params[name].update(values)
     return {name: {'ros__parameters': values} for name, values in params.items()}
 
 
@@ -201,12 +307,17 @@ def fastdds_profile() -> Path | None:
 
 
 def node_processes(scn: Scenario, params_file: Path, log_dir: Path, single_process: bool,
-                   record: bool) -> list[NodeProcess]:
-    """Return the processes of a run in start order (the recorder first, the plant last)."""
+                   record: bool, prefix: str | None = None) -> list[NodeProcess]:
+    """Return the processes of a run in start order (the recorder first, the plant last).
+
+    ``prefix``: a command put before each node's (``{name}``: the process name).
+    """
     python = sys.executable
     ros_args = ['--ros-args', '--params-file', str(params_file)]
 
     def proc(name: str, argv: list[str]) -> NodeProcess:
+        if prefix:
+            argv = [*shlex.split(prefix.replace('{name}', name)), *argv]
         return NodeProcess(name, argv, log_dir / f'{name}.out', log_dir / f'{name}.err')
 
     if single_process:
@@ -231,13 +342,25 @@ def _die_with_parent() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def start(procs: Sequence[NodeProcess], env: dict[str, str]) -> None:
-    """Start the processes, each in its own process group (Ctrl-C reaches us only)."""
+def start(procs: Sequence[NodeProcess], env: dict[str, str], listing: Path | None = None
+          ) -> None:
+    """Start the processes, each in its own process group (Ctrl-C reaches us only).
+
+    ``listing``: a JSON file rewritten after each start with every started process's
+    name, pid and command (so that whoever watches the run can tell which pid is which).
+    """
     for p in procs:
         with open(p.stdout_path, 'wb') as out, open(p.stderr_path, 'wb') as err:
             p.process = subprocess.Popen(p.argv, stdin=subprocess.DEVNULL, stdout=out,
                                          stderr=err, env=env, process_group=0,
                                          preexec_fn=_die_with_parent)
+        p.started_at = time.monotonic()
+        if listing is not None:
+            entries = [{'name': q.name, 'pid': q.process.pid, 'argv': q.argv}
+                       for q in procs if q.process is not None]
+            tmp = listing.with_suffix('.tmp')
+            tmp.write_text(json.dumps(entries, indent=1) + '\n')
+            tmp.replace(listing)
 
 
 def stop(procs: Sequence[NodeProcess], grace_s: float = STOP_GRACE_S) -> None:
@@ -290,13 +413,14 @@ def run(args: argparse.Namespace) -> int:
     """Run a scenario over DDS as configured by ``args``; return the exit status."""
     from formation_control.nodes.common import parse_summary  # rclpy only when running
 
+    record_dir = Path(args.record).resolve() if args.record is not None else None
+    bag_path = record_dir / 'bag' if record_dir is not None else None
     try:
         scn = load_run_scenario(args)
+        parameters = node_parameters(args, scn, bag_path)
     except ConfigError as exc:
         _log(f'bad configuration: {exc}', sys.stderr)
         return EXIT_CONFIG
-    record_dir = Path(args.record).resolve() if args.record is not None else None
-    bag_path = record_dir / 'bag' if record_dir is not None else None
     if bag_path is not None and bag_path.exists():
         # like `simulate`: a bag of an earlier run is replaced, anything else is kept
         if not (bag_path / 'metadata.yaml').is_file():
@@ -317,11 +441,10 @@ def run(args: argparse.Namespace) -> int:
     domain_id = args.domain_id if args.domain_id is not None else default_domain_id()
 
     params_file = log_dir / 'params.yaml'
-    params_file.write_text(yaml.safe_dump(node_parameters(args, scn, bag_path),
-                                          sort_keys=False))
+    params_file.write_text(yaml.safe_dump(parameters, sort_keys=False))
     env = run_environment(domain_id, args.network, log_dir / 'ros', args.executor)
     procs = node_processes(scn, params_file, log_dir, args.single_process,
-                           bag_path is not None)
+                           bag_path is not None, getattr(args, 'node_prefix', None))
     plant = next(p for p in procs if p.name in ('plant', 'system'))
     others = [p for p in procs if p is not plant and p.name != 'recorder']
     recorders = [p for p in procs if p.name == 'recorder']
@@ -334,7 +457,7 @@ def run(args: argparse.Namespace) -> int:
         _log(f'{args.mode} run of {len(scn.robot_ids)} followers, {scn.steps} steps, '
              f'{len(procs)} process(es), ROS_DOMAIN_ID={domain_id}, logs in {log_dir}')
         try:
-            start(procs, env)
+            start(procs, env, log_dir / 'processes.json')
             while interrupt.signal_name is None:
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     plant.process.wait(timeout=0.2)
@@ -346,8 +469,7 @@ def run(args: argparse.Namespace) -> int:
                 for p in procs:
                     if p.returncode is not None and p not in exited_early:
                         exited_early.append(p)
-                        _log(f'{p.name} exited early ({_status(p.returncode)}); the run '
-                             'goes on without it', sys.stderr)
+                        _report_early_exit(p, time.monotonic() - started)
                         if p.returncode == EXIT_CONFIG:
                             refused = p
                 if refused is not None:
@@ -358,23 +480,42 @@ def run(args: argparse.Namespace) -> int:
             stop([plant])
             stop(others)
             stop(recorders)
-    wall_s = time.monotonic() - started
-
-    summary = parse_summary(plant.stdout_path.read_text(errors='replace'))
-    failures = _report(procs)
-    if interrupt.signal_name is not None:
-        _log(f'stopped by {interrupt.signal_name} after {wall_s:.1f} s'
-             + (f'; bag (closed) in {bag_path}' if bag_path is not None else ''))
-        return EXIT_INTERRUPTED
-    if refused is not None:
-        _log(f'{refused.name} refused its configuration; run stopped', sys.stderr)
-    if summary is not None:
-        _log(_summary_line(summary))
+        # still under the handlers: a signal from here on ends the run the same way
+        wall_s = time.monotonic() - started
+        summary = parse_summary(plant.stdout_path.read_text(errors='replace'))
+        failures = _report(procs)
+        if refused is not None:
+            _log(f'{refused.name} refused its configuration; run stopped', sys.stderr)
+        if summary is not None and interrupt.signal_name is None:
+            _log(_summary_line(summary))
+        if bag_path is not None and summary is not None and interrupt.signal_name is None:
+            try:
+                _analyse(record_dir, bag_path, summary, domain_id, args)
+            except Exception as exc:  # noqa: BLE001 (a run that lost a node may lack data)
+                if not failures:
+                    raise
+                _log(f'no metrics from the bag of this run: {exc}', sys.stderr)
+        if interrupt.signal_name is not None:
+            _log(f'stopped by {interrupt.signal_name} after {wall_s:.1f} s'
+                 + (f'; bag (closed) in {bag_path}' if bag_path is not None else ''))
+            return EXIT_INTERRUPTED
     if failures:
+        names = ', '.join(p.name for p in failures)
+        _log(f'run failed: {names} did not end cleanly', sys.stderr)
         return 1
-    if bag_path is not None:
-        _analyse(record_dir, bag_path, summary, domain_id, args)
     return 0
+
+
+def _report_early_exit(p: NodeProcess, since_start_s: float) -> None:
+    """Report a process that exited while the run goes on: who, pid, how, when, stderr."""
+    pid = p.process.pid if p.process is not None else '-'
+    _log(f'{p.name} (pid {pid}) exited early, {since_start_s:.2f} s after the run started '
+         f'({time.strftime("%H:%M:%S")}): {_status(p.returncode)}; the run goes on without it',
+         sys.stderr)
+    tail = p.stderr_tail()
+    if p.returncode != 0 and tail:
+        _log(f'--- stderr of {p.name} ({p.stderr_path}), last lines:', sys.stderr)
+        print(tail, file=sys.stderr, flush=True)
 
 
 def _summary_line(summary: dict) -> str:
@@ -403,13 +544,24 @@ def _report(procs: Sequence[NodeProcess]) -> list[NodeProcess]:
     failures = []
     for p in procs:
         rc = p.returncode
-        _log(f'  {p.name:<12} pid {p.process.pid if p.process else "-":<8} {_status(rc)}')
-        if rc != 0:
+        status = _status(rc)
+        if rc != 0 and _interrupted_while_starting(p):
+            status = 'stopped while it was still starting'
+        elif rc != 0:
             failures.append(p)
+        _log(f'  {p.name:<12} pid {p.process.pid if p.process else "-":<8} {status}')
     for p in failures:
         _log(f'--- stderr of {p.name} ({p.stderr_path}), last lines:', sys.stderr)
         print(p.stderr_tail(), file=sys.stderr, flush=True)
     return failures
+
+
+def _interrupted_while_starting(p: NodeProcess) -> bool:
+    """Whether our SIGINT reached ``p`` before its handler was installed (Python start-up)."""
+    if not p.stopped_by_us or p.returncode not in (1, -signal.SIGINT):
+        return False
+    lines = p.stderr_tail(3).splitlines()
+    return bool(lines) and lines[-1].strip() == 'KeyboardInterrupt'
 
 
 def _analyse(record_dir: Path, bag_path: Path, summary: dict | None, domain_id: int,

@@ -116,6 +116,23 @@ def stream_qos(depth: int = STREAM_DEPTH) -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+#: Reliability choices of the leader-estimate topics (``estimate_reliability``).
+RELIABILITIES = ('reliable', 'best_effort')
+
+
+def estimate_qos(reliability: str = 'reliable', depth: int = STREAM_DEPTH) -> QoSProfile:
+    """QoS of the /robot_i/leader_estimate topics: :func:`stream_qos`, or best effort.
+
+    Best effort (a user's choice for a lossy radio link) is volatile as well: a
+    best-effort writer does not repair, so there is no history worth keeping.
+    """
+    if reliability == 'reliable':
+        return stream_qos(depth)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 def scenario_qos() -> QoSProfile:
     """QoS of /formation/scenario: latched (reliable, transient local, depth 1)."""
     return stream_qos(depth=1)
@@ -230,6 +247,7 @@ _D3 = struct.Struct('<3d')
 _D6 = struct.Struct('<6d')
 _D7 = struct.Struct('<7d')
 _D2 = struct.Struct('<2d')
+_D1 = struct.Struct('<d')
 
 
 def _stamp_into(buf: bytearray, t_ns: int) -> None:
@@ -245,18 +263,24 @@ class OdometryEncoder:
         t.header(frame_id)
         t.string(child_frame)
         self._pose = t.doubles(7)          # position xyz, orientation xyzw
-        t.doubles(36)                      # pose covariance (zero)
+        self._covariance = t.doubles(36)   # pose covariance (zero; [0]: see encode)
         self._twist = t.doubles(6)         # linear xyz, angular xyz
         t.doubles(36)
         self._template = bytes(t.buf)
 
-    def encode(self, t_ns: int, state: Sequence[float]) -> bytes:
-        """Serialise the state at sim time ``t_ns``."""
+    def encode(self, t_ns: int, state: Sequence[float], info_age: float = 0.0) -> bytes:
+        """Serialise the state at sim time ``t_ns``.
+
+        ``info_age`` goes to ``pose.covariance[0]``: on a leader estimate, the sim seconds
+        since it was last tied to the leader's state (:data:`INFO_AGE_INDEX`).
+        """
         x, y, theta, v, omega = (float(s) for s in state)
         qz, qw = yaw_to_quaternion(theta)
         buf = bytearray(self._template)
         _stamp_into(buf, t_ns)
         _D7.pack_into(buf, self._pose, x, y, 0.0, 0.0, 0.0, float(qz), float(qw))
+        if info_age:
+            _D1.pack_into(buf, self._covariance, float(info_age))
         _D6.pack_into(buf, self._twist, v, 0.0, 0.0, 0.0, 0.0, omega)
         return bytes(buf)
 
@@ -271,6 +295,25 @@ def decode_odometry(data: bytes) -> tuple[int, np.ndarray]:
     r.pos += 8 * 36
     v, _, _, _, _, omega = r.doubles(6)
     return stamp, np.array([x, y, quaternion_to_yaw(qz, qw, qx, qy), v, omega])
+
+
+#: Index in ``pose.covariance`` of a leader estimate that carries its information age: sim
+#: seconds since the estimate was last tied to the leader's state (0 for a follower that
+#: hears the leader; through a neighbour, that neighbour's age plus the message's age).
+#: Zero where nothing is known (a bag written by the engine, another publisher).
+INFO_AGE_INDEX = 0
+
+
+def decode_odometry_frames(data: bytes) -> tuple[int, str, str, np.ndarray, float]:
+    """Stamp [ns], frame_id, child_frame_id, [x, y, theta, v, omega] and information age."""
+    r = _CdrReader(data)
+    stamp = r.stamp_ns()
+    frame = r.string()
+    child = r.string()
+    x, y, _, qx, qy, qz, qw = r.doubles(7)
+    info = r.doubles(36)[INFO_AGE_INDEX]
+    v, _, _, _, _, omega = r.doubles(6)
+    return stamp, frame, child, np.array([x, y, quaternion_to_yaw(qz, qw, qx, qy), v, omega]), info
 
 
 class PoseEncoder:
@@ -298,6 +341,15 @@ def decode_pose(data: bytes) -> tuple[int, np.ndarray]:
     r.skip_string()
     x, y, _, qx, qy, qz, qw = r.doubles(7)
     return stamp, np.array([x, y, quaternion_to_yaw(qz, qw, qx, qy)])
+
+
+def decode_pose_frames(data: bytes) -> tuple[int, str, np.ndarray]:
+    """Stamp [ns], frame_id and [x, y, theta] of a serialised geometry_msgs/PoseStamped."""
+    r = _CdrReader(data)
+    stamp = r.stamp_ns()
+    frame = r.string()
+    x, y, _, qx, qy, qz, qw = r.doubles(7)
+    return stamp, frame, np.array([x, y, quaternion_to_yaw(qz, qw, qx, qy)])
 
 
 class WheelEffortEncoder:
@@ -442,6 +494,63 @@ def all_finite(values: np.ndarray) -> bool:
     return bool(np.isfinite(values).all())
 
 
+# -- input validation ---------------------------------------------------------------------
+
+#: Largest magnitude accepted in a pose, state or estimate [m, m/s, rad/s]: a larger one is
+#: finite but implausible, and would overflow the laws (dropped as ``out_of_range``).
+MAX_ABS_VALUE = 1e6
+
+
+def check_input(decoded: tuple[int, str, str, np.ndarray, float] | None, period_ns: int,
+                child_frame: str | None, newest: int, reference: int, future_steps: int
+                ) -> tuple[int, np.ndarray, float] | str:
+    """Validate one decoded input message; return (step, values, info age) or a drop cause.
+
+    ``decoded``: (stamp [ns], frame_id, child_frame_id, values, info age), None if the bytes
+    could not be decoded. ``child_frame``: the child frame id the source must name (None:
+    a message without one, a pose). ``newest``: the newest step accepted from this source
+    (-1: none yet); ``reference``: the node's current step (its sim time); a step more than
+    ``future_steps`` after it is refused. Causes: see ``health.DROP_CAUSES``.
+    """
+    if decoded is None:
+        return 'malformed'
+    t_ns, frame, child, values, info = decoded
+    if not (np.isfinite(values).all() and np.isfinite(info)):
+        return 'non_finite'
+    if np.abs(values).max() > MAX_ABS_VALUE or not 0.0 <= info <= MAX_ABS_VALUE:
+        return 'out_of_range'
+    if frame != FRAME_ID or (child_frame is not None and child != child_frame):
+        return 'unknown_robot_id'
+    k = step_of(t_ns, period_ns)
+    if k < 0 or k <= newest:
+        return 'out_of_order'
+    if k > reference + future_steps:
+        return 'future_stamp'
+    return k, values, float(info)
+
+
+def decode_or_none(decode: Callable[[bytes], Any], data: bytes) -> Any:
+    """Return ``decode(data)``, or None if the bytes are not a valid message."""
+    try:
+        return decode(data)
+    except CDR_ERRORS:
+        return None
+
+
+def decode_pose_input(data: bytes) -> tuple[int, str, str, np.ndarray, float] | None:
+    """Decode a PoseStamped into the shape :func:`check_input` takes (no child frame)."""
+    decoded = decode_or_none(decode_pose_frames, data)
+    if decoded is None:
+        return None
+    t_ns, frame, pose = decoded
+    return t_ns, frame, '', pose, 0.0
+
+
+def decode_odometry_input(data: bytes) -> tuple[int, str, str, np.ndarray, float] | None:
+    """Decode an Odometry into the shape :func:`check_input` takes."""
+    return decode_or_none(decode_odometry_frames, data)
+
+
 # -- parameters ---------------------------------------------------------------------------
 
 
@@ -529,10 +638,16 @@ class FormationNode(Node):
         self._flush_publishers: list[Publisher] = []
 
     # parameters
-    def parameter(self, name: str, default: Any, description: str) -> Any:
-        """Declare a parameter and return its value (type is checked by the caller)."""
+    def parameter(self, name: str, default: Any, description: str, read_only: bool = False
+                  ) -> Any:
+        """Declare a parameter and return its value (type is checked by the caller).
+
+        ``read_only``: it can be given at start (command line, params file) but not set
+        while the node runs (the node would not act on a change).
+        """
         # dynamic typing: `-p k1:=3` (an integer) for a double must not be a type error
-        descriptor = ParameterDescriptor(description=description, dynamic_typing=True)
+        descriptor = ParameterDescriptor(description=description, dynamic_typing=True,
+                                         read_only=read_only)
         return self.declare_parameter(name, default, descriptor).value
 
     def default_use_sim_time(self, enabled: bool) -> None:
@@ -546,7 +661,7 @@ class FormationNode(Node):
     def scenario_parameter(self) -> Scenario:
         """Declare ``scenario`` (required path) and return the loaded, validated scenario."""
         path = to_str('scenario', self.parameter(
-            'scenario', '', 'path of the scenario YAML file (required)'))
+            'scenario', '', 'path of the scenario YAML file (required)', read_only=True))
         if not path:
             raise ConfigError('scenario', 'required parameter missing: the path of the '
                               'scenario YAML (--ros-args -p scenario:=FILE)')
@@ -554,28 +669,31 @@ class FormationNode(Node):
 
     def mode_parameter(self) -> str:
         """Declare ``mode`` and return it: ``lockstep`` (default) or ``realtime``."""
-        mode = to_str('mode', self.parameter('mode', 'lockstep', 'lockstep | realtime'))
+        mode = to_str('mode', self.parameter('mode', 'lockstep', 'lockstep | realtime',
+                                             read_only=True))
         if mode not in MODES:
             raise ConfigError('mode', f'must be one of {list(MODES)}, got {mode!r}')
         return mode
 
     # entities
-    def stream_publisher(self, msg_type: type, topic: str, depth: int = STREAM_DEPTH
-                         ) -> Publisher:
-        """Create a publisher with :func:`stream_qos`, flushed at wind-down."""
+    def stream_publisher(self, msg_type: type, topic: str, depth: int = STREAM_DEPTH,
+                         qos: QoSProfile | None = None) -> Publisher:
+        """Create a publisher with :func:`stream_qos` (or ``qos``), flushed at wind-down."""
         # no QoS event handlers (incompatible-QoS warnings): each is one more entity for
         # the executor, measured 15% of a step with the SingleThreadedExecutor; every
         # endpoint of a run has the same QoS anyway
-        pub = self.create_publisher(msg_type, topic, stream_qos(depth),
+        pub = self.create_publisher(msg_type, topic, qos or stream_qos(depth),
                                     event_callbacks=PublisherEventCallbacks(
                                         use_default_callbacks=False))
         self._flush_publishers.append(pub)
         return pub
 
     def stream_subscription(self, msg_type: type, topic: str, callback: Callable[[bytes], None],
-                            depth: int = STREAM_DEPTH) -> Subscription:
+                            depth: int = STREAM_DEPTH, qos: QoSProfile | None = None
+                            ) -> Subscription:
         """Create a raw subscription (the callback gets CDR bytes) with :func:`stream_qos`."""
-        return self.create_subscription(msg_type, topic, callback, stream_qos(depth), raw=True,
+        return self.create_subscription(msg_type, topic, callback, qos or stream_qos(depth),
+                                        raw=True,
                                         event_callbacks=SubscriptionEventCallbacks(
                                             use_default_callbacks=False))
 
@@ -708,6 +826,8 @@ def run_node(factory: Callable[[], FormationNode], args: list[str] | None,
         return node.exit_code if node.exit_code is not None else EXIT_OK
     except ConfigError as exc:
         get_logger(logger_name).error(f'bad configuration: {exc}')
+        if node is None:
+            report_config_error(logger_name, str(exc))
         return EXIT_CONFIG
     except (KeyboardInterrupt, ExternalShutdownException):
         return EXIT_OK
@@ -718,6 +838,28 @@ def run_node(factory: Callable[[], FormationNode], args: list[str] | None,
         if executor is not None:
             executor.shutdown(timeout_sec=0)
         rclpy.try_shutdown()
+
+
+def report_config_error(node_name: str, message: str) -> None:
+    """Publish an ERROR on /diagnostics for a node that refused its configuration.
+
+    A stand-in node of the same name (and namespace, from the command line's remapping)
+    publishes it; see ``health.publish_config_error``. Best effort: a failure here must not
+    hide the configuration error itself.
+    """
+    from formation_control.nodes import health
+
+    try:
+        node = rclpy.create_node(node_name)
+    except Exception:  # noqa: BLE001 (reporting only)
+        return
+    try:
+        hardware = node.get_namespace().strip('/') or node_name
+        health.publish_config_error(node, hardware, message)
+    except Exception:  # noqa: BLE001
+        pass
+    finally:
+        node.destroy_node()
 
 
 def print_summary(summary: dict) -> None:

@@ -3,35 +3,48 @@
 Node ``follower`` in the robot's namespace ``/robot_<id>``. Inputs, only along the
 graph's edges: its own measured pose (/robot_<id>/pose), /leader/state if a_i0 > 0, and
 /robot_<j>/leader_estimate of each graph neighbour j. Outputs, all stamped ``t_k``:
-wheel_effort, leader_estimate, cmd_vel, state_estimate, disturbance_estimate.
+wheel_effort, leader_estimate, cmd_vel, state_estimate, disturbance_estimate; and its
+health on /diagnostics (:mod:`formation_control.nodes.health`, 1 Hz wall).
 
 - lockstep: messages are buffered by stamp; step k is computed exactly when the node holds
   pose k, leader state k (if linked) and every neighbour's estimate of step k-1 (none at
   k = 0), which is what ``core.engine.run`` feeds its followers. A neighbour (or the
-  leader) silent for ``neighbour_timeout`` wall seconds is no longer waited for.
+  leader) silent for ``neighbour_timeout`` wall seconds is no longer waited for; it is
+  left out of the consensus until it is heard again.
 - realtime: step k is computed on the arrival of pose k with the newest leader state and
-  neighbour estimates at hand; one older than ``stale_after`` seconds of sim time is left
-  out of the consensus (and counted).
+  neighbour estimates at hand (a step may skip ahead when poses were lost); one older than
+  ``stale_after`` seconds of sim time is left out of the consensus (and counted).
 
-Non-finite messages are dropped and counted, never fed into the math.
+With a fault file (parameter ``faults``, :mod:`formation_control.faults`) the inputs go
+through the fault model first: a neighbour estimate the model drops or delays is not
+waited for; the newest usable one is used with its age (the core carries it forward), or
+the neighbour is left out of that step. Every input is validated before it is buffered
+(``common.check_input``): malformed, non-finite, implausible, wrongly framed, out-of-order,
+far-future and stale messages are dropped, counted by cause and logged with a rate limit;
+they never reach the math.
+
+The gains (``gains.<section>.<name>``) can be set while the node runs: a new value is
+checked by validating the scenario it makes (refused with the ConfigError's reason) and
+takes effect from the next step; the follower's state is kept.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import re
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
 
+from formation_control import faults
 from formation_control.core.follower import Follower, FollowerOutput
 from formation_control.core.params import ConfigError, Scenario
-from formation_control.nodes import common
+from formation_control.nodes import common, health
 from formation_control.nodes.common import (
     FOLLOWER_NODE,
     LEADER_CHILD_FRAME,
@@ -41,14 +54,17 @@ from formation_control.nodes.common import (
     to_float,
     to_int,
     to_int_list,
+    to_str,
 )
 
 #: How often the lockstep timeouts are checked [s] (wall).
 CHECK_PERIOD_S = 0.1
 
-#: Whether this core's ``Follower.step`` takes the ages of the neighbour estimates (a
-#: proposed extension, for realtime; without it the estimator assumes one period).
-_STEP_TAKES_AGES = 'neighbour_ages' in inspect.signature(Follower.step).parameters
+#: Parameters that are only read at start: setting one while the node runs is refused.
+READ_ONLY = ('robot_id', 'neighbour_ids', 'leader_link', 'faults', 'estimate_reliability',
+             'crash_at_step')
+#: Positive numbers that may be changed while running (sim or wall seconds).
+TUNABLE = ('neighbour_timeout', 'stale_after', 'cutoff_after', 'future_tolerance')
 
 
 def configure(node: FormationNode, scn: Scenario) -> tuple[Scenario, int, list[int]]:
@@ -60,7 +76,8 @@ def configure(node: FormationNode, scn: Scenario) -> tuple[Scenario, int, list[i
     namespace_id = _id_of_namespace(node.get_namespace())
     robot_id = to_int('robot_id', node.parameter(
         'robot_id', namespace_id if namespace_id is not None else 0,
-        'id of this follower in the scenario (default: from the namespace /robot_<id>)'))
+        'id of this follower in the scenario (default: from the namespace /robot_<id>)',
+        read_only=True))
     if robot_id == 0:
         raise ConfigError('robot_id', 'required parameter missing: the follower id '
                           f'(one of {scn.robot_ids}); -p robot_id:=N or namespace /robot_N')
@@ -76,7 +93,7 @@ def configure(node: FormationNode, scn: Scenario) -> tuple[Scenario, int, list[i
     graph_neighbours = scn.neighbours_of(robot_id)
     neighbour_ids = to_int_list('neighbour_ids', node.parameter(
         'neighbour_ids', list(graph_neighbours),
-        'graph neighbours whose leader estimates this follower subscribes to'))
+        'graph neighbours whose leader estimates this follower subscribes to', read_only=True))
     for j in neighbour_ids:
         if j not in graph_neighbours:
             raise ConfigError('neighbour_ids', f'robot {j} is not a graph neighbour of robot '
@@ -86,7 +103,8 @@ def configure(node: FormationNode, scn: Scenario) -> tuple[Scenario, int, list[i
 
     changed: list[str] = []
     link = to_float('leader_link', node.parameter(
-        'leader_link', float(spec.leader_link), 'weight a_i0 of the link to the leader'))
+        'leader_link', float(spec.leader_link), 'weight a_i0 of the link to the leader',
+        read_only=True))
     sections: dict[str, Any] = {}
     if link != spec.leader_link:
         changed.append(f'leader_link={link}')
@@ -99,7 +117,8 @@ def configure(node: FormationNode, scn: Scenario) -> tuple[Scenario, int, list[i
         for f in dataclasses.fields(group):
             key = f'gains.{section.name}.{f.name}'
             default = float(getattr(group, f.name))
-            value = to_float(key, node.parameter(key, default, f'{section.name} gain {f.name}'))
+            value = to_float(key, node.parameter(
+                key, default, f'{section.name} gain {f.name} (may be set while running)'))
             if value != default:
                 values[f.name] = value
                 changed.append(f'{key}={value}')
@@ -115,6 +134,31 @@ def configure(node: FormationNode, scn: Scenario) -> tuple[Scenario, int, list[i
                               f'{", ".join(changed)})') from None
         node.get_logger().info(f'parameter overrides: {", ".join(changed)}')
     return scn, robot_id, neighbour_ids
+
+
+def with_gains(scn: Scenario, changes: dict[str, float]) -> Scenario:
+    """Return ``scn`` with gains ``{'gains.<section>.<name>': value}`` replaced, validated.
+
+    Raises ConfigError naming the key (an unknown gain, a wrong type, or a value the
+    scenario's validation refuses, e.g. a negative gain or a non-Hurwitz observer).
+    """
+    groups: dict[str, dict[str, float]] = {}
+    for key, value in changes.items():
+        parts = key.split('.')
+        if len(parts) != 3 or parts[0] != 'gains' or \
+                not hasattr(scn.gains, parts[1]) or \
+                not hasattr(getattr(scn.gains, parts[1]), parts[2]):
+            raise ConfigError(key, 'no such gain')
+        groups.setdefault(parts[1], {})[parts[2]] = to_float(key, value)
+    replaced = {name: dataclasses.replace(getattr(scn.gains, name), **values)
+                for name, values in groups.items()}
+    try:
+        return scn.replace(gains=dataclasses.replace(scn.gains, **replaced))
+    except ConfigError as exc:
+        if exc.key in changes:
+            raise
+        # a condition on several keys (e.g. the observer's poles): name what was set too
+        raise ConfigError(exc.key, f'{exc.reason} (setting {", ".join(changes)})') from None
 
 
 def warm_up(scn: Scenario, robot_id: int) -> None:
@@ -136,7 +180,7 @@ def _id_of_namespace(namespace: str) -> int | None:
 
 
 class FollowerNode(FormationNode):
-    """One follower: buffers its inputs, steps its core ``Follower``, publishes outputs."""
+    """One follower: validates and buffers its inputs, steps its core ``Follower``."""
 
     def __init__(self, **kwargs: Any) -> None:
         """Read the parameters and create the subscriptions (graph edges) and topics."""
@@ -144,159 +188,235 @@ class FollowerNode(FormationNode):
         self.default_use_sim_time(True)
         scn, self.robot_id, self.neighbour_ids = configure(self, self.scenario_parameter())
         self.mode = self.mode_parameter()
-        self.neighbour_timeout = to_float('neighbour_timeout', self.parameter(
-            'neighbour_timeout', 1.0, 'lockstep: wall seconds after which a silent neighbour '
-            'or leader is no longer waited for (keep it below the plant\'s follower_timeout)'))
-        self.stale_after = to_float('stale_after', self.parameter(
-            'stale_after', 0.5, 'realtime: sim seconds after which a leader state or '
-            'neighbour estimate is too old to use'))
-        for name in ('neighbour_timeout', 'stale_after'):
-            if getattr(self, name) <= 0:
-                raise ConfigError(name, f'must be positive, got {getattr(self, name)}')
+        self.neighbour_timeout = self._positive('neighbour_timeout', 1.0, 'lockstep: wall '
+                                                'seconds after which a silent neighbour or '
+                                                'leader is no longer waited for (keep it '
+                                                'below the plant\'s follower_timeout)')
+        self.stale_after = self._positive('stale_after', 0.5, 'sim seconds after which a '
+                                          'leader state or neighbour estimate is too old '
+                                          'to use')
+        self.cutoff_after = self._positive('cutoff_after', 0.5, 'sim seconds without '
+                                           'information from the leader (directly or '
+                                           'through neighbours) after which the follower '
+                                           'reports itself cut off (WARN)')
+        self.future_tolerance = self._positive('future_tolerance', 1.0, 'sim seconds a '
+                                               'stamp may be ahead of the node\'s sim time '
+                                               '(later: dropped as future_stamp)')
+        fault_file = to_str('faults', self.parameter(
+            'faults', '', 'fault injection: network fault file applied to what this '
+            'follower receives (formation_control.faults); empty: none', read_only=True))
+        reliability = to_str('estimate_reliability', self.parameter(
+            'estimate_reliability', 'reliable', 'QoS of the leader_estimate topics: '
+            'reliable | best_effort', read_only=True))
+        if reliability not in common.RELIABILITIES:
+            raise ConfigError('estimate_reliability', f'must be one of '
+                              f'{list(common.RELIABILITIES)}, got {reliability!r}')
+        self.crash_at_step = to_int('crash_at_step', self.parameter(
+            'crash_at_step', -1, 'test hook: raise an exception at this step, as a crash '
+            'would (-1: never)', read_only=True))
 
+        model = (faults.load_faults(fault_file, scn) if fault_file
+                 else faults.FaultModel.none(scn.scenario.control_period, scn.scenario.seed))
         warm_up(scn, self.robot_id)
         self.follower = Follower(scn, self.robot_id)
         self.linked = self.follower.linked
         self.period = scn.scenario.control_period
         self.period_ns = common.period_ns_of(scn)
-        # lockstep buffers by step; realtime keeps only the newest (step, value)
-        self._poses: dict[int, np.ndarray] = {}
-        self._leader: dict[int, np.ndarray] = {}
-        self._heard: dict[int, dict[int, np.ndarray]] = {j: {} for j in self.neighbour_ids}
-        self._newest_leader: tuple[int, np.ndarray] | None = None
-        self._newest_heard: dict[int, tuple[int, np.ndarray]] = {}
-        self.silent: set[int] = set()       # neighbours no longer waited for
-        self.leader_silent = False
-        self._pose_arrived = time.monotonic()
-        self.dropped_non_finite = 0
-        self.dropped_stale = 0
-        self.step_gaps = 0
-
         rid = self.robot_id
+        self.links = {j: model.link(j, rid, lag=1) for j in self.neighbour_ids}
+        self.leader_in = model.link(faults.LEADER, rid, lag=0) if self.linked else None
+        self._poses: dict[int, np.ndarray] = {}
+        self.newest_pose = -1
+        self.silent: set[int] = set()       # lockstep: neighbours no longer waited for
+        self.leader_silent = False          # lockstep: the leader is no longer waited for
+        self.left_out: dict[str, int] = {}  # source -> steps computed without it
+        self._left_out_last: set[str] = set()
+        self.info_age = 0.0                 # sim s since the estimate was tied to the leader
+        self._pose_arrived = time.monotonic()
+        self.step_gaps = 0
+        self.overruns = 0
+        self._schedule: float | None = None  # realtime: wall time of step 0, estimated
+        self._step_ms_max = 0.0
+        self._step_ms_sum = 0.0
+        self._steps_done = 0
+        self.gain_updates = 0
+        self._degraded: tuple = ()
+
         self._effort_encoder = common.WheelEffortEncoder()
         self._estimate_encoder = common.OdometryEncoder(LEADER_CHILD_FRAME)
         self._state_encoder = common.OdometryEncoder(f'robot_{rid}')
         self._twist_encoder = common.TwistEncoder()
         self._vector_encoder = common.Vector3Encoder()
+        estimate_qos = common.estimate_qos(reliability)
         self._effort_pub = self.stream_publisher(common.JointState,
                                                  robot_topic(rid, 'wheel_effort'))
-        self._estimate_pub = self.stream_publisher(Odometry, robot_topic(rid, 'leader_estimate'))
+        self._estimate_pub = self.stream_publisher(Odometry, robot_topic(rid, 'leader_estimate'),
+                                                   qos=estimate_qos)
         self._cmd_pub = self.stream_publisher(common.TwistStamped, robot_topic(rid, 'cmd_vel'))
         self._state_pub = self.stream_publisher(Odometry, robot_topic(rid, 'state_estimate'))
         self._disturbance_pub = self.stream_publisher(
             common.Vector3Stamped, robot_topic(rid, 'disturbance_estimate'))
-        self.stream_subscription(PoseStamped, robot_topic(rid, 'pose'), self._on_pose)
+        self.pose_topic = robot_topic(rid, 'pose')
+        self.health = health.Health(self, f'robot_{rid}', self._status)
+        self.health.watch(self.pose_topic)
+        self.stream_subscription(PoseStamped, self.pose_topic, self.on_pose)
         if self.linked:
-            self.stream_subscription(Odometry, LEADER_TOPIC, self._on_leader)
+            self.health.watch(LEADER_TOPIC)
+            self.stream_subscription(Odometry, LEADER_TOPIC, self.on_leader)
         for j in self.neighbour_ids:
+            self.health.watch(robot_topic(j, 'leader_estimate'))
             self.stream_subscription(Odometry, robot_topic(j, 'leader_estimate'),
-                                     lambda msg, j=j: self._on_neighbour(j, msg))
+                                     lambda msg, j=j: self.on_neighbour(j, msg),
+                                     qos=estimate_qos)
         if self.mode == 'lockstep':
             self.steady_timer(CHECK_PERIOD_S, self._check_silent)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        active = ' with network faults' if model.active else ''
         self.get_logger().info(
             f'{self.mode} follower {rid}: leader link {self.follower.leader_link}, '
-            f'neighbours {self.neighbour_ids}')
+            f'neighbours {self.neighbour_ids}{active}')
+
+    def _positive(self, name: str, default: float, description: str) -> float:
+        value = to_float(name, self.parameter(name, default, description))
+        if value <= 0:
+            raise ConfigError(name, f'must be positive, got {value}')
+        return value
+
+    @property
+    def max_age(self) -> int:
+        """``stale_after`` in steps: the oldest estimate (and leader state) still used."""
+        return max(1, int(round(self.stale_after / self.period)))
+
+    @property
+    def step_index(self) -> int:
+        """Last step computed (-1 before step 0)."""
+        return self.follower.step_index
 
     # -- inputs ----------------------------------------------------------------------------
-    def _decoded(self, decode: Callable[[bytes], tuple[int, np.ndarray]], data: bytes
-                 ) -> tuple[int | None, np.ndarray]:
-        """Decode a message: (step, values), step None if it is dropped (malformed, NaN)."""
-        try:
-            t_ns, values = decode(data)
-        except common.CDR_ERRORS:
-            t_ns, values = 0, np.full(1, np.nan)
-        if not common.all_finite(values):
-            self.dropped_non_finite += 1
-            return None, values
-        return common.step_of(t_ns, self.period_ns), values
+    def _reference_step(self) -> int:
+        """Return the node's current step: its sim clock, or its newest pose if later."""
+        now = common.step_of(self.get_clock().now().nanoseconds, self.period_ns)
+        return max(now, self.newest_pose, self.step_index)
 
-    def _on_pose(self, data: bytes) -> None:
-        k, pose = self._decoded(common.decode_pose, data)
-        if k is None or k <= self.follower.step_index:
+    def _accept(self, source: str, decoded: Any, child: str | None, newest: int
+                ) -> tuple[int, np.ndarray, float] | None:
+        """Validate one input; count and log a drop; return (step, values, info) or None."""
+        self.health.input(source)
+        future = int(round(self.future_tolerance / self.period))
+        result = common.check_input(decoded, self.period_ns, child, newest,
+                                    self._reference_step(), future)
+        if isinstance(result, str):
+            self.health.drop(result, source)
+            return None
+        return result
+
+    def on_pose(self, data: bytes) -> None:
+        """Take a serialised PoseStamped of this robot."""
+        accepted = self._accept(self.pose_topic, common.decode_pose_input(data), None,
+                                max(self.newest_pose, self.step_index))
+        if accepted is None:
             return
+        k, pose, _ = accepted
+        self.newest_pose = k
         if self.mode == 'realtime':
             self._realtime_step(k, pose)
             return
-        if k == self.follower.step_index + 1:
+        if k == self.step_index + 1:
             self._pose_arrived = time.monotonic()
         self._poses[k] = pose
         self._lockstep_steps()
 
-    def _on_leader(self, data: bytes) -> None:
-        k, state = self._decoded(common.decode_odometry, data)
-        if k is None:
+    def on_leader(self, data: bytes) -> None:
+        """Take a serialised /leader/state (linked followers only)."""
+        link = self.leader_in
+        accepted = self._accept(LEADER_TOPIC, common.decode_odometry_input(data),
+                                LEADER_CHILD_FRAME, link.newest)
+        if accepted is None:
             return
-        if self.mode == 'realtime':
-            if self._newest_leader is None or k > self._newest_leader[0]:
-                self._newest_leader = (k, state)
+        k, state, _ = accepted
+        if k < self.step_index - self.max_age:
+            link.newest = k
+            self.health.drop('stale', LEADER_TOPIC, f'step {k} at step {self.step_index}')
             return
-        if k <= self.follower.step_index:
-            return
-        self._leader[k] = state
+        link.receive(k, state, 0.0)
         if self.leader_silent:
             self.leader_silent = False
             self.get_logger().warn(f'the leader is back at step {k}')
-        self._lockstep_steps()
+        if self.mode == 'lockstep':
+            self._lockstep_steps()
 
-    def _on_neighbour(self, j: int, data: bytes) -> None:
-        k, estimate = self._decoded(common.decode_odometry, data)
-        if k is None:
+    def on_neighbour(self, j: int, data: bytes) -> None:
+        """Take a serialised /robot_j/leader_estimate of graph neighbour j."""
+        topic = robot_topic(j, 'leader_estimate')
+        link = self.links[j]
+        accepted = self._accept(topic, common.decode_odometry_input(data),
+                                LEADER_CHILD_FRAME, link.newest)
+        if accepted is None:
             return
-        if self.mode == 'realtime':
-            newest = self._newest_heard.get(j)
-            if newest is None or k > newest[0]:
-                self._newest_heard[j] = (k, estimate)
+        k, estimate, info = accepted
+        if k < self.step_index - self.max_age:
+            link.newest = k
+            self.health.drop('stale', topic, f'step {k} at step {self.step_index}')
             return
-        if k < self.follower.step_index:     # step k+1 needs the estimates of step k
-            return
-        self._heard[j][k] = estimate
+        link.receive(k, estimate, info)
         if j in self.silent:
             self.silent.discard(j)
             self.get_logger().warn(f'neighbour {j} is back at step {k}')
-        self._lockstep_steps()
+        if self.mode == 'lockstep':
+            self._lockstep_steps()
 
     # -- lockstep --------------------------------------------------------------------------
     def _lockstep_inputs(self, k: int) -> tuple[np.ndarray, np.ndarray | None,
-                                                dict[int, np.ndarray], list[str]] | None:
-        """Return the inputs of step k and what is still awaited; None without pose k."""
+                                                dict[int, tuple[np.ndarray, int, float]],
+                                                list[str]] | None:
+        """Return the inputs of step k and what is still awaited; None without pose k.
+
+        Neighbour inputs are ``j -> (estimate, its step, its information age)``.
+        """
         pose = self._poses.get(k)
         if pose is None:
             return None
         awaited = []
         leader = None
-        if self.linked:
-            leader = self._leader.get(k)
-            if leader is None and not self.leader_silent:
+        if self.leader_in is not None and self.leader_in.wanted(k, 0) == k:
+            got = self.leader_in.get(k)
+            if got is not None:
+                leader = got[0]
+            elif not self.leader_silent:
                 awaited.append('leader')
-        heard = {}
-        if k > 0:
-            for j in self.neighbour_ids:
-                estimate = self._heard[j].get(k - 1)
-                if estimate is not None:
-                    heard[j] = estimate
-                elif j not in self.silent:
-                    awaited.append(str(j))
+        heard: dict[int, tuple[np.ndarray, int, float]] = {}
+        for j, link in self.links.items():
+            m = link.wanted(k, self.max_age)
+            if m is None:
+                continue                  # the model lets nothing through: left out
+            got = link.get(m)
+            if got is not None:
+                heard[j] = (got[0], m, got[1])
+            elif j in self.silent:
+                newest = link.take(k, self.max_age)
+                if newest is not None:
+                    heard[j] = (newest[1], newest[0], newest[2])
+            else:
+                awaited.append(str(j))
         return pose, leader, heard, awaited
 
     def _lockstep_steps(self) -> None:
         while True:
-            k = self.follower.step_index + 1
+            k = self.step_index + 1
             inputs = self._lockstep_inputs(k)
             if inputs is None or inputs[3]:
                 return
             pose, leader, heard, _ = inputs
             self._step(k, pose, leader, heard)
-            del self._poses[k]
-            self._leader.pop(k, None)
-            for buffer in self._heard.values():
-                buffer.pop(k - 1, None)
+            for step in [s for s in self._poses if s <= k]:
+                del self._poses[step]
             if k + 1 in self._poses:
                 self._pose_arrived = time.monotonic()
 
     def _check_silent(self) -> None:
         if time.monotonic() - self._pose_arrived < self.neighbour_timeout:
             return
-        k = self.follower.step_index + 1
+        k = self.step_index + 1
         inputs = self._lockstep_inputs(k)
         if inputs is None or not inputs[3]:
             return
@@ -307,59 +427,197 @@ class FollowerNode(FormationNode):
         self.get_logger().error(
             f'step {k}: nothing from {", ".join(awaited)} for {self.neighbour_timeout} s; '
             'going on without (left out of the consensus until heard again)')
+        self._publish_if_changed()
         self._lockstep_steps()
 
     # -- realtime --------------------------------------------------------------------------
     def _realtime_step(self, k: int, pose: np.ndarray) -> None:
-        if k > self.follower.step_index + 1:
-            # a pose went missing (or this node started late): step on from this one; the
-            # core's Follower then predicts over one period only
-            if self.follower.step_index >= 0:
-                self.step_gaps += 1
-            self.follower.step_index = k - 1
-        stale = self.stale_after * 1e9 / self.period_ns    # in steps
+        arrived = time.monotonic()
+        offset = arrived - k * self.period
+        self._schedule = offset if self._schedule is None else min(self._schedule, offset)
+        if k > self.step_index + 1 and self.step_index >= 0:
+            self.step_gaps += k - self.step_index - 1   # poses lost: the core predicts
         leader = None
-        if self.linked and self._newest_leader is not None:
-            k_leader, state = self._newest_leader
-            if k - k_leader <= stale:
-                leader = state
-            else:
-                self.dropped_stale += 1
-        heard: dict[int, np.ndarray] = {}
-        ages: dict[int, float] = {}
-        for j, (k_j, estimate) in self._newest_heard.items():
-            if k - k_j <= stale:
-                heard[j] = estimate
-                ages[j] = max(k - k_j, 0) * self.period    # a neighbour may be ahead
-            else:
-                self.dropped_stale += 1
-        self._step(k, pose, leader, heard, ages if _STEP_TAKES_AGES else None)
+        if self.leader_in is not None:
+            newest = self.leader_in.take(k, self.max_age)
+            if newest is not None:
+                leader = newest[1]
+        heard = {}
+        for j, link in self.links.items():
+            newest = link.take(k, self.max_age)
+            if newest is not None:
+                heard[j] = (newest[1], newest[0], newest[2])
+        self._step(k, pose, leader, heard)
+        if time.monotonic() > self._schedule + (k + 1) * self.period:
+            self.overruns += 1         # finished after the plant's next tick: too late
 
     # -- outputs ---------------------------------------------------------------------------
     def _step(self, k: int, pose: np.ndarray, leader: np.ndarray | None,
-              heard: dict[int, np.ndarray], ages: dict[int, float] | None = None) -> None:
-        if ages is None:
-            out: FollowerOutput = self.follower.step(k, pose, leader, heard)
-        else:
-            out = self.follower.step(k, pose, leader, heard, neighbour_ages=ages)
+              heard: dict[int, tuple[np.ndarray, int, float]]) -> None:
+        if k == self.crash_at_step:
+            raise RuntimeError(f'follower {self.robot_id}: crash_at_step={k} (an injected '
+                               'crash, a test hook)')
+        started = time.perf_counter()
+        gap = k - self.step_index if self.step_index >= 0 else 1
+        estimates = {j: value for j, (value, _, _) in heard.items()}
+        ages = {j: (k - m) * self.period for j, (_, m, _) in heard.items()}
+        out: FollowerOutput = self.follower.step(k, pose, leader, estimates,
+                                                 neighbour_ages=ages)
+        # bookkeeping of what this step had (health, not control)
+        candidates = [info + ages[j] for j, (_, _, info) in heard.items()]
+        if leader is not None:
+            candidates.append(0.0)
+        self.info_age = min(candidates) if candidates else self.info_age + gap * self.period
+        missing = {robot_topic(j, 'leader_estimate') for j in self.links if j not in heard}
+        if self.linked and leader is None:
+            missing.add(LEADER_TOPIC)
+        for source in missing:
+            self.left_out[source] = self.left_out.get(source, 0) + 1
+        self._left_out_last = missing
+        for link in self.links.values():
+            link.prune(k, self.max_age)
+        if self.leader_in is not None:
+            self.leader_in.prune(k, self.max_age)
+
         t_ns = k * self.period_ns
         # the effort first: the plant advances on it while the rest goes out
         self._effort_pub.publish(self._effort_encoder.encode(t_ns, out.effort))
-        self._estimate_pub.publish(self._estimate_encoder.encode(t_ns, out.leader_estimate))
+        self._estimate_pub.publish(self._estimate_encoder.encode(t_ns, out.leader_estimate,
+                                                                 self.info_age))
         self._cmd_pub.publish(self._twist_encoder.encode(t_ns, out.cmd))
         self._state_pub.publish(self._state_encoder.encode(t_ns, out.state_estimate))
         self._disturbance_pub.publish(self._vector_encoder.encode(t_ns,
                                                                   out.disturbance_estimate))
+        elapsed = (time.perf_counter() - started) * 1e3
+        self._steps_done += 1
+        self._step_ms_sum += elapsed
+        self._step_ms_max = max(self._step_ms_max, elapsed)
+        self._publish_if_changed()
+
+    def _publish_if_changed(self) -> None:
+        """Publish the status at once when the follower becomes degraded or recovers."""
+        silent, leader_silent = self._silence()
+        degraded = (tuple(silent), leader_silent, self.info_age > self.cutoff_after)
+        if degraded != self._degraded:
+            self._degraded = degraded
+            self.health.publish()
+
+    # -- parameters ------------------------------------------------------------------------
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate and apply parameters set while the node runs (gains, timeouts)."""
+        gains: dict[str, Any] = {}
+        tunables: dict[str, float] = {}
+        for p in params:
+            if p.name.startswith('gains.'):
+                gains[p.name] = p.value
+            elif p.name in TUNABLE:
+                try:
+                    value = to_float(p.name, p.value)
+                except ConfigError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+                if value <= 0:
+                    return SetParametersResult(successful=False,
+                                               reason=f'{p.name}: must be positive, got {value}')
+                tunables[p.name] = value
+            elif p.name in READ_ONLY:
+                return SetParametersResult(successful=False, reason=f'{p.name}: read-only '
+                                           'while the node runs; restart the node to change it')
+        if gains:
+            try:
+                scn = with_gains(self.follower.scenario, gains)
+            except ConfigError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            # the core reads its gains from the scenario at every step: from the next step
+            # on it uses these; its state (estimate, observer, shunting) is kept
+            self.follower.scenario = scn
+            self.gain_updates += 1
+            self.get_logger().info(f'gains set at step {self.step_index}: '
+                                   + ', '.join(f'{k}={v}' for k, v in gains.items()))
+        for name, value in tunables.items():
+            setattr(self, name, value)
+        return SetParametersResult(successful=True)
+
+    # -- health ----------------------------------------------------------------------------
+    def _sources(self) -> list[tuple[str, faults.Link]]:
+        """Every input link with its topic: the leader's first, then the neighbours'."""
+        sources: list[tuple[str, faults.Link]] = []
+        if self.leader_in is not None:
+            sources.append((LEADER_TOPIC, self.leader_in))
+        sources += [(robot_topic(j, 'leader_estimate'), link) for j, link in self.links.items()]
+        return sources
+
+    def _silence(self) -> tuple[list[int], bool]:
+        """Return the silent neighbours and whether the leader is silent (linked only)."""
+        if self.mode == 'lockstep':
+            return sorted(self.silent), self.linked and self.leader_silent
+        # realtime: silent = nothing recent enough for the last step
+        return (sorted(j for j in self.links if self._stale(self.links[j])),
+                self.leader_in is not None and self._stale(self.leader_in))
+
+    def _stale(self, link: faults.Link) -> bool:
+        """Realtime: whether a source had nothing recent enough for the last step."""
+        if self.step_index < self.max_age:
+            return False                      # the run has only just started
+        age = self._source_age(link.newest)
+        return age is None or age > self.stale_after
+
+    def _source_age(self, newest: int) -> float | None:
+        if newest < 0:
+            return None
+        return max(self.step_index - newest, 0) * self.period
+
+    def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
+        """Level, message and values of this follower's /diagnostics status."""
+        reasons = []
+        silent, leader_silent = self._silence()
+        if leader_silent:
+            reasons.append('the leader is silent')
+        if silent:
+            reasons.append(f'neighbour(s) {silent} silent: left out of the consensus')
+        cut_off = self.info_age > self.cutoff_after
+        if cut_off:
+            reasons.append(f'cut off from the leader: driving on its prediction '
+                           f'({self.info_age:.2f} s since its estimate was tied to the leader)')
+        level = health.WARN if reasons else health.OK
+        if self.step_index < 0:
+            message = 'waiting for step 0'
+        else:
+            message = '; '.join(reasons) if reasons else f'ok at step {self.step_index}'
+        values: list[tuple[str, Any]] = [
+            ('robot_id', self.robot_id), ('mode', self.mode), ('step', self.step_index),
+            ('linked', self.linked), ('neighbours', self.neighbour_ids),
+            ('silent_neighbours', silent), ('leader_silent', leader_silent),
+            ('cut_off', cut_off), ('leader_info_age_s', self.info_age),
+            ('overruns', self.overruns), ('skipped_steps', self.step_gaps),
+            ('step_time_ms_max', self._step_ms_max),
+            ('step_time_ms_mean', self._step_ms_sum / max(self._steps_done, 1)),
+            ('gain_updates', self.gain_updates),
+        ]
+        for topic, link in self._sources():
+            age = self._source_age(link.newest)
+            values.append((f'age_s:{topic}', 'none' if age is None else age))
+            wall = self.health.wall_age(topic)
+            values.append((f'wall_age_s:{topic}', 'none' if wall is None else wall))
+            values.append((f'left_out_steps:{topic}', self.left_out.get(topic, 0)))
+            values.append((f'injected_drops:{topic}', link.injected))
+        return level, message, values
 
     def close(self) -> None:
-        """Log what was dropped or skipped during the run, if anything."""
-        counts = {'non-finite messages dropped': self.dropped_non_finite,
-                  'stale inputs left out': self.dropped_stale,
-                  'missing poses skipped': self.step_gaps}
-        noted = {name: n for name, n in counts.items() if n}
-        if noted and self.context.ok():
-            self.get_logger().warn(f'follower {self.robot_id}: {noted}')
-            self.dropped_non_finite = self.dropped_stale = self.step_gaps = 0
+        """Log what was dropped, left out or skipped during the run, if anything."""
+        counts = {f'dropped ({cause})': n for cause, n in self.health.drops.items() if n}
+        if self.step_gaps:
+            counts['missing poses skipped'] = self.step_gaps
+        if self.overruns:
+            counts['overruns'] = self.overruns
+        injected = {source: link.injected for source, link in self._sources() if link.injected}
+        if injected:
+            counts['messages dropped by the fault model'] = injected
+        if counts and self.context.ok():
+            self.get_logger().warn(f'follower {self.robot_id}: {counts}')
+            self.health.drops = dict.fromkeys(self.health.drops, 0)
+            self.step_gaps = self.overruns = 0
+            for _, link in self._sources():
+                link.injected = 0
 
 
 def main(args: list[str] | None = None) -> int:
@@ -369,3 +627,4 @@ def main(args: list[str] | None = None) -> int:
 
 if __name__ == '__main__':
     raise SystemExit(main())
+

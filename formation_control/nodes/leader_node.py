@@ -4,23 +4,48 @@ On /clock stamped ``t_k`` it publishes /leader/state (nav_msgs/Odometry: x, y, y
 quaternion, twist linear.x = v, angular.z = omega) of ``core.leader.leader_state`` at
 ``t = k * control_period``, the same value ``core.engine.leader_message`` feeds the
 engine. Driven by a /clock subscription (not a timer), in both modes.
+
+Fault injection: with ``silent_from`` <= t < ``silent_until`` (sim seconds; both may be
+set while running) it publishes nothing, as a leader whose radio went down would; the
+linked followers then drive on their prediction of the leader and report it. Health on
+/diagnostics (1 Hz wall): WARN while silent.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from formation_control.core.leader import leader_state
-from formation_control.nodes import common
+from formation_control.core.params import ConfigError
+from formation_control.nodes import common, health
 from formation_control.nodes.common import (
     CLOCK_TOPIC,
     LEADER_CHILD_FRAME,
     LEADER_NODE,
     LEADER_TOPIC,
     FormationNode,
+    to_float,
 )
+
+#: Default of ``silent_from`` / ``silent_until``: no silence.
+NEVER = -1.0
+
+
+def silence_window(silent_from: float, silent_until: float) -> tuple[float, float] | None:
+    """Check a silence window [s]; return it, or None when disabled (both negative)."""
+    if silent_from < 0 and silent_until < 0:
+        return None
+    if silent_from < 0 or not math.isfinite(silent_from):
+        raise ConfigError('silent_from', f'must be >= 0 (or both -1: never), got {silent_from}')
+    if not silent_until > silent_from:
+        raise ConfigError('silent_until', f'must be after silent_from ({silent_from}), '
+                          f'got {silent_until}')
+    return silent_from, silent_until
 
 
 class LeaderNode(FormationNode):
@@ -35,21 +60,70 @@ class LeaderNode(FormationNode):
         self.params = scn.leader
         self.period = scn.scenario.control_period
         self.period_ns = common.period_ns_of(scn)
+        self.silence = silence_window(
+            to_float('silent_from', self.parameter(
+                'silent_from', NEVER, 'fault injection: sim second from which the leader '
+                'publishes nothing (-1: never)')),
+            to_float('silent_until', self.parameter(
+                'silent_until', NEVER, 'fault injection: sim second from which it publishes '
+                'again')))
         self.last_step = -1
+        self.published = 0
+        self.withheld = 0
         self._encoder = common.OdometryEncoder(LEADER_CHILD_FRAME)
         self._pub = self.stream_publisher(common.Odometry, LEADER_TOPIC)
+        self.health = health.Health(self, 'leader', self._status)
+        self.health.watch(CLOCK_TOPIC)
         self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        if self.silence is not None:
+            self.get_logger().warn(f'fault injection: silent from {self.silence[0]} s to '
+                                   f'{self.silence[1]} s (sim time)')
+
+    def silent_at(self, t: float) -> bool:
+        """Whether the leader withholds its state at sim time ``t``."""
+        return self.silence is not None and self.silence[0] <= t < self.silence[1]
 
     def _on_clock(self, data: bytes) -> None:
+        self.health.input(CLOCK_TOPIC)
         try:
             k = common.step_of(common.decode_clock(data), self.period_ns)
         except common.CDR_ERRORS:
+            self.health.drop('malformed', CLOCK_TOPIC)
             return
         if k <= self.last_step:
             return      # a repeat (transient-local history) or a clock that went back
         self.last_step = k
+        if self.silent_at(k * self.period):
+            self.withheld += 1
+            return
         state = leader_state(self.params, k * self.period)
         self._pub.publish(self._encoder.encode(k * self.period_ns, state))
+        self.published += 1
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        names = {p.name: p.value for p in params}
+        if not {'silent_from', 'silent_until'} & set(names):
+            return SetParametersResult(successful=True)
+        current = self.silence or (NEVER, NEVER)
+        try:
+            window = silence_window(
+                to_float('silent_from', names.get('silent_from', current[0])),
+                to_float('silent_until', names.get('silent_until', current[1])))
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.silence = window
+        return SetParametersResult(successful=True)
+
+    def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
+        silent = self.last_step >= 0 and self.silent_at(self.last_step * self.period)
+        level = health.WARN if silent else health.OK
+        message = ('silent (fault injection): publishing nothing' if silent
+                   else f'ok at step {self.last_step}')
+        window = 'none' if self.silence is None else list(self.silence)
+        return level, message, [('step', self.last_step), ('silent', silent),
+                                ('silence_window_s', window), ('published', self.published),
+                                ('withheld', self.withheld)]
 
 
 def main(args: list[str] | None = None) -> int:

@@ -14,6 +14,10 @@ true disturbance, all stamped ``t_k``. Pacing:
 Before step 0 it waits on the ROS graph until every expected endpoint is there (see
 :meth:`PlantNode.missing_endpoints`), then runs the scenario's steps (or ``duration``) and
 exits 0, printing a one-line JSON summary on stdout.
+
+Efforts are validated (malformed, non-finite, implausible, out of order, far future, stale:
+dropped and counted by cause). Health on /diagnostics (1 Hz wall): the effort rates per
+follower, deadline misses, the followers no longer waited for (WARN).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from formation_control import bag
 from formation_control.core import engine, model
 from formation_control.core.angles import wrap, yaw_to_quaternion
 from formation_control.core.params import ConfigError, Scenario
-from formation_control.nodes import common
+from formation_control.nodes import common, health
 from formation_control.nodes.common import (
     CLOCK_TOPIC,
     EXIT_GRAPH_TIMEOUT,
@@ -66,6 +70,10 @@ class PlantNode(FormationNode):
             scn = scn.replace(scenario=dataclasses.replace(scn.scenario, duration=duration))
         self.wait_for_recorder = to_bool('wait_for_recorder', self.parameter(
             'wait_for_recorder', False, 'wait for the recorder\'s subscriptions before step 0'))
+        self.clock_subscribers = common.to_str_list('wait_for_clock_subscribers', self.parameter(
+            'wait_for_clock_subscribers', [''], 'more nodes (fully qualified names: a monitor, '
+            'a test probe) whose /clock subscription is waited for before step 0'))
+        self.clock_subscribers = [n for n in self.clock_subscribers if n]
         self.graph_timeout = to_float('graph_timeout', self.parameter(
             'graph_timeout', 60.0, 'wall seconds to wait for the ROS graph before step 0'))
         self.follower_timeout = to_float('follower_timeout', self.parameter(
@@ -91,6 +99,7 @@ class PlantNode(FormationNode):
         self._awaited: set[int] = set()         # lockstep: live followers without effort k
         self.deadline_misses = [0] * n
         self.dropped = [0] * n
+        self.timed_out: dict[int, float] = {}    # robot id -> sim time it was given up on
         self._started_wait = time.monotonic()
         self._step_published_at = 0.0
         self._run_started = 0.0
@@ -114,8 +123,11 @@ class PlantNode(FormationNode):
         self._disturbance_pubs = [self.stream_publisher(common.Vector3Stamped,
                                                         robot_topic(i, 'disturbance'))
                                   for i in self.ids]
-        for index, rid in enumerate(self.ids):
-            self.stream_subscription(JointState, robot_topic(rid, 'wheel_effort'),
+        self.health = health.Health(self, 'plant', self._status)
+        self._effort_topics = [robot_topic(rid, 'wheel_effort') for rid in self.ids]
+        for index, topic in enumerate(self._effort_topics):
+            self.health.watch(topic)
+            self.stream_subscription(JointState, topic,
                                      lambda data, index=index: self._on_effort(index, data))
         # latched: a recorder or a late `ros2 topic echo` still gets the scenario
         self._scenario_pub.publish(String(data=bag.scenario_to_yaml(scn.to_dict())))
@@ -148,6 +160,8 @@ class PlantNode(FormationNode):
                 want.append(('subscription', robot_topic(j, 'leader_estimate'), me))
             if scn.follower(rid).leader_link > 0:
                 want.append(('subscription', LEADER_TOPIC, me))
+        for node in self.clock_subscribers:
+            want.append(('subscription', CLOCK_TOPIC, node))
         if self.wait_for_recorder:
             for topic in common.run_topics(scn):
                 want.append(('subscription', topic, recorder))
@@ -216,31 +230,49 @@ class PlantNode(FormationNode):
                                self.coeffs, self.k * self.period, self.period,
                                self.scn.scenario.plant_substeps)
 
+    def effort_cause(self, n: int, decoded: tuple[int, np.ndarray] | None) -> str | int:
+        """Validate a decoded effort of follower index n: its step, or a drop cause."""
+        if decoded is None:
+            return 'malformed'
+        t_ns, effort = decoded
+        if not common.all_finite(effort):
+            return 'non_finite'
+        if np.abs(effort).max() > common.MAX_ABS_VALUE:
+            return 'out_of_range'
+        k = common.step_of(t_ns, self.period_ns)
+        if k < 0 or k <= self.effort_step[n]:
+            return 'out_of_order'
+        if k > self.k + 1:
+            return 'future_stamp'     # no follower can be ahead of the plant's clock
+        if self.mode == 'lockstep' and k < self.k:
+            return 'stale'            # a follower given up on, late for its step
+        return k
+
     def _on_effort(self, n: int, data: bytes) -> None:
         if self.exit_code is not None:
             return
-        try:
-            t_ns, effort = common.decode_wheel_effort(data)
-        except common.CDR_ERRORS:
-            effort = np.full(2, np.nan)
-        if not common.all_finite(effort):
+        topic = self._effort_topics[n]
+        self.health.input(topic)
+        decoded = common.decode_or_none(common.decode_wheel_effort, data)
+        checked = self.effort_cause(n, decoded)
+        if isinstance(checked, str):
             self.dropped[n] += 1
+            self.health.drop(checked, topic)
             return
-        k = common.step_of(t_ns, self.period_ns)
+        k, effort = checked, decoded[1]
         if self.mode == 'realtime':
-            if k > self.effort_step[n]:
-                self.effort[n] = effort
-                self.effort_step[n] = k
+            self.effort[n] = effort
+            self.effort_step[n] = k
             return
-        # lockstep: only the effort of the current step counts (older ones are repeats
-        # from a transient-local history)
-        if k != self.k or self.effort_step[n] == k:
+        # lockstep: only the effort of the current step counts
+        if k != self.k:
             return
         self.effort[n] = effort
         self.effort_step[n] = k
         self._awaited.discard(n)
         if not self.live[n]:
             self.live[n] = True
+            self.timed_out.pop(self.ids[n], None)
             self.get_logger().warn(f'follower {self.ids[n]} is back at step {k}')
         self._advance_if_complete()
 
@@ -262,11 +294,13 @@ class PlantNode(FormationNode):
             return
         for n in silent:
             self.live[n] = False
+            self.timed_out[self.ids[n]] = self.k * self.period
         self._awaited.clear()
         self.get_logger().error(
             f'no wheel effort of step {self.k} from follower(s) '
             f'{[self.ids[n] for n in silent]} for {self.follower_timeout} s; no longer '
             'waiting for them (holding their last effort)')
+        self.health.publish()             # at once: it is news for a monitor
         self._advance_if_complete()
 
     def _tick(self) -> None:
@@ -311,6 +345,27 @@ class PlantNode(FormationNode):
         self._check_timer.cancel()
         self.summary = summary
         self.exit_code = EXIT_OK
+
+    def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
+        """Level, message and values of the plant's /diagnostics status."""
+        if self.k < 0:
+            missing = self.missing_endpoints() if self.exit_code is None else []
+            return health.OK, f'waiting for the ROS graph ({len(missing)} endpoints missing)', [
+                ('step', self.k), ('mode', self.mode), ('missing_endpoints', len(missing))]
+        given_up = sorted(self.timed_out)
+        level = health.WARN if given_up else health.OK
+        state = 'done' if self.exit_code is not None else 'running'
+        message = f'{state} at step {self.k} of {self.steps}'
+        if given_up:
+            message += f'; no longer waiting for follower(s) {given_up}'
+        values: list[tuple[str, Any]] = [
+            ('step', self.k), ('steps', self.steps), ('mode', self.mode), ('state', state),
+            ('not_waited_for', given_up)]
+        for rid, misses in zip(self.ids, self.deadline_misses, strict=True):
+            values.append((f'deadline_misses:robot_{rid}', misses))
+        for rid, t in sorted(self.timed_out.items()):
+            values.append((f'given_up_at_s:robot_{rid}', t))
+        return level, message, values
 
 
 def main(args: list[str] | None = None) -> int:

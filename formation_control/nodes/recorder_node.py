@@ -7,6 +7,9 @@ reliable and transient local, so they match every publisher of the package and a
 the latched /formation/scenario; their depth is large because nobody waits for the
 recorder once the run is going. On SIGINT/SIGTERM or the end of the run it first takes
 what is still queued, then closes the bag (index and metadata written: readable).
+With ``estimate_reliability:=best_effort`` (a run whose followers publish their leader
+estimates best effort) those topics are read best effort and volatile, to match. Health on
+/diagnostics (1 Hz wall): messages written, their rate, the bag.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile
 
 from formation_control import bag
 from formation_control.core.params import ConfigError
-from formation_control.nodes import common
+from formation_control.nodes import common, health
 from formation_control.nodes.common import RECORDER_NODE, FormationNode, to_str, to_str_list
 
 #: How often topics that are not in the topic table are looked up in the graph [s].
@@ -41,6 +44,12 @@ class RecorderNode(FormationNode):
         if storage not in bag.STORAGES:
             raise ConfigError('storage', f'must be one of {sorted(bag.STORAGES)}, '
                               f'got {storage!r}')
+        reliability = to_str('estimate_reliability', self.parameter(
+            'estimate_reliability', 'reliable', 'QoS of the followers\' leader_estimate '
+            'topics: reliable | best_effort', read_only=True))
+        if reliability not in common.RELIABILITIES:
+            raise ConfigError('estimate_reliability', f'must be one of '
+                              f'{list(common.RELIABILITIES)}, got {reliability!r}')
         known = common.run_topics(scn)
         topics = to_str_list('topics', self.parameter(
             'topics', list(known), 'topics to record (default: every topic of the run)'))
@@ -52,9 +61,14 @@ class RecorderNode(FormationNode):
         except (FileExistsError, OSError) as exc:
             raise ConfigError('bag', str(exc)) from None
         self._unknown = [t for t in topics if t not in known]
+        self.path = path
+        self.health = health.Health(self, 'recorder', self._status)
+        estimates = {common.robot_topic(i, 'leader_estimate') for i in scn.robot_ids}
         for topic in topics:
             if topic in known:
-                self._subscribe(topic, known[topic], common.stream_qos(common.RECORDER_DEPTH))
+                qos = (common.estimate_qos(reliability, common.RECORDER_DEPTH)
+                       if topic in estimates else common.stream_qos(common.RECORDER_DEPTH))
+                self._subscribe(topic, known[topic], qos)
         if self._unknown:
             self._discovery = self.steady_timer(DISCOVERY_PERIOD_S, self._discover)
         self.get_logger().info(f'recording {len(topics)} topics to {path} ({storage})')
@@ -64,8 +78,10 @@ class RecorderNode(FormationNode):
             topic, msgtype, bag.SCENARIO_QOS if topic == common.SCENARIO_TOPIC else '')
         write = self._writer.write_raw
         clock = self.get_clock()
+        count = self.health.input
 
         def record(data: bytes) -> None:
+            count(topic)
             write(conn, clock.now().nanoseconds, data)
 
         # default QoS event handlers kept: a foreign publisher with an incompatible QoS
@@ -93,6 +109,14 @@ class RecorderNode(FormationNode):
             self._unknown.remove(topic)
         if not self._unknown:
             self._discovery.cancel()
+
+    def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
+        """Level, message and values of the recorder's /diagnostics status."""
+        count = self._writer.message_count
+        state = 'recording' if self._writer.is_open else 'closed'
+        return health.OK, f'{state}: {count} messages in {self.path}', [
+            ('bag', self.path), ('messages', count), ('state', state),
+            ('topics_not_yet_found', len(self._unknown))]
 
     @property
     def pending_count(self) -> int:

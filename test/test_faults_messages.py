@@ -1,0 +1,404 @@
+"""Bad messages and the network fault model, without DDS traffic.
+
+- ``common.check_input`` names the cause of every kind of bad message;
+- a hypothesis test throws random field values (NaN, inf, huge, random stamps, wrong frame
+  ids, random bytes) at a follower node's message callbacks, encoded with the nodes' own
+  codec, and checks that its core ``Follower.step`` only ever sees finite, in-order inputs
+  (lockstep and realtime), while the valid messages among them still make it step;
+- ``formation_control.faults``: reproducible fates, drop rate, delay, partitions, and the
+  fault file's validation (one ConfigError naming the key).
+
+The nodes are created in this process, each in its own rclpy context on its own domain
+(localhost only), and never spun: the test calls their callbacks itself.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from formation_control import faults
+from formation_control.core.params import ConfigError, load_scenario
+from formation_control.nodes import common
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / 'config' / 'paper.yaml'
+SCN = load_scenario(PAPER)
+PERIOD_NS = common.period_ns_of(SCN)
+
+
+# -- check_input --------------------------------------------------------------------------
+
+def _odometry(t_ns: int, state: list[float], frame: str = 'world', child: str = 'leader',
+              info: float = 0.0) -> bytes:
+    with np.errstate(invalid='ignore'):          # a non-finite yaw is the point, at times
+        return common.OdometryEncoder(child, frame_id=frame).encode(t_ns, state, info)
+
+
+def _check(data: bytes, newest: int = -1, reference: int = 0) -> Any:
+    return common.check_input(common.decode_odometry_input(data), PERIOD_NS, 'leader',
+                              newest, reference, 100)
+
+
+GOOD = [1.0, 2.0, 0.5, 1.0, 0.1]
+
+
+@pytest.mark.parametrize('data, newest, cause', [
+    (b'\x00\x01\x00\x00\x01', -1, 'malformed'),
+    (b'', -1, 'malformed'),
+    (_odometry(0, [math.nan, 0, 0, 0, 0]), -1, 'non_finite'),
+    (_odometry(0, [0, 0, 0, math.inf, 0]), -1, 'non_finite'),
+    (_odometry(0, GOOD, info=math.nan), -1, 'non_finite'),
+    (_odometry(0, [1e300, 0, 0, 0, 0]), -1, 'out_of_range'),
+    (_odometry(0, GOOD, frame='map'), -1, 'unknown_robot_id'),
+    (_odometry(0, GOOD, child='robot_7'), -1, 'unknown_robot_id'),
+    (_odometry(5 * PERIOD_NS, GOOD), 5, 'out_of_order'),
+    (_odometry(4 * PERIOD_NS, GOOD), 5, 'out_of_order'),
+    (_odometry(-PERIOD_NS, GOOD), -1, 'out_of_order'),
+    (_odometry(101 * PERIOD_NS, GOOD), -1, 'future_stamp'),
+])
+def test_check_input_names_the_cause(data: bytes, newest: int, cause: str) -> None:
+    assert _check(data, newest) == cause
+
+
+def test_check_input_accepts_a_good_message() -> None:
+    k, values, info = _check(_odometry(7 * PERIOD_NS, GOOD, info=0.02), newest=6)
+    assert k == 7 and info == 0.02
+    assert np.allclose(values, GOOD)
+
+
+# -- the node's message handling ------------------------------------------------------------
+
+@pytest.fixture(scope='module')
+def rclpy_context() -> Iterator[Any]:
+    """Yield an rclpy context of our own, on a domain of our own, localhost only."""
+    import rclpy
+    from rclpy.context import Context
+    from test_dds_system import next_domain_id
+
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    context = Context()
+    rclpy.init(context=context, domain_id=next_domain_id())
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+def make_follower(context: Any, robot_id: int, mode: str, **params: Any) -> Any:
+    """Create a follower node in ``context`` (not spun)."""
+    from rclpy.parameter import Parameter
+
+    from formation_control.nodes.follower_node import FollowerNode
+
+    overrides = [Parameter('scenario', value=str(PAPER)), Parameter('mode', value=mode)]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    return FollowerNode(context=context, namespace=f'/robot_{robot_id}',
+                        parameter_overrides=overrides)
+
+
+class StepSpy:
+    """Wraps ``Follower.step``: checks that every input is finite and steps increase."""
+
+    def __init__(self, follower: Any) -> None:
+        self.follower = follower
+        self.inner = follower.step
+        self.steps: list[int] = []
+        follower.step = self
+
+    def __call__(self, k: int, pose: np.ndarray, leader: np.ndarray | None,
+                 estimates: dict[int, np.ndarray], neighbour_ages: dict[int, float] | None = None
+                 ) -> Any:
+        assert not self.steps or k > self.steps[-1], (k, self.steps[-5:])
+        assert k >= 0
+        assert np.isfinite(pose).all() and np.abs(pose).max() <= common.MAX_ABS_VALUE
+        if leader is not None:
+            assert np.isfinite(leader).all() and np.abs(leader).max() <= common.MAX_ABS_VALUE
+        for j, value in estimates.items():
+            assert j in self.follower.neighbours
+            assert np.isfinite(value).all() and np.abs(value).max() <= common.MAX_ABS_VALUE
+        for age in (neighbour_ages or {}).values():
+            assert math.isfinite(age) and age > 0
+        self.steps.append(k)
+        return self.inner(k, pose, leader, estimates, neighbour_ages=neighbour_ages)
+
+
+FRAMES = ['world', 'world', 'world', 'map', 'robot_7', '']
+CHILDREN = ['leader', 'leader', 'leader', 'robot_1', 'robot_9', '']
+BAD_FLOATS = st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300, 1e7, 0.0, 1.0])
+STAMPS = st.one_of(st.integers(-5, 80).map(lambda k: k * PERIOD_NS),
+                   st.integers(-2**31 * common.NS_PER_S, (2**31 - 1) * common.NS_PER_S),
+                   st.sampled_from([0, 10**18, -1, 2**31 * common.NS_PER_S - 1]))
+
+
+@st.composite
+def bad_message(draw: st.DrawFn) -> tuple[str, bytes]:
+    """One message for a random input of robot 1, with random (often bad) fields."""
+    kind = draw(st.sampled_from(['pose', 'leader', 'neighbour_2', 'neighbour_3', 'bytes']))
+    if kind == 'bytes':
+        target = draw(st.sampled_from(['pose', 'leader', 'neighbour_2', 'neighbour_3']))
+        return target, draw(st.binary(max_size=400))
+    t_ns = draw(STAMPS)
+    frame = draw(st.sampled_from(FRAMES))
+    values = draw(st.lists(st.one_of(BAD_FLOATS, st.floats(allow_nan=True, allow_infinity=True)),
+                           min_size=5, max_size=5))
+    if kind == 'pose':       # (x, y, qz, qw) as the plant sends them
+        return kind, common.PoseEncoder(frame).encode(t_ns, *values[:4])
+    child = draw(st.sampled_from(CHILDREN))
+    info = draw(st.one_of(st.just(0.0), BAD_FLOATS))
+    return kind, _odometry(t_ns, values, frame, child, info)
+
+
+def good_messages(k: int) -> list[tuple[str, bytes]]:
+    """Every input of robot 1 for step k, valid."""
+    t_ns = k * PERIOD_NS
+    theta = 0.01 * k
+    pose = common.PoseEncoder().encode(t_ns, -3.0 + 0.01 * k, 4.0, math.sin(theta / 2),
+                                       math.cos(theta / 2))
+    state = [1.0 + 0.01 * k, 4.0, theta, 1.0, 0.0]
+    return [('pose', pose), ('leader', _odometry(t_ns, state)),
+            ('neighbour_2', _odometry(t_ns, state, info=0.01)),
+            ('neighbour_3', _odometry(t_ns, state, info=0.01))]
+
+
+@st.composite
+def message_sequence(draw: st.DrawFn) -> list[tuple[str, bytes]]:
+    """Draw valid inputs of steps 0..n, shuffled a little, bad messages in between."""
+    n = draw(st.integers(1, 25))
+    out: list[tuple[str, bytes]] = []
+    for k in range(n):
+        good = good_messages(k)
+        if draw(st.booleans()):
+            good = draw(st.permutations(good))
+        for item in good:
+            if draw(st.integers(0, 9)) == 0:
+                continue                                   # lost
+            out.append(item)
+            for _ in range(draw(st.integers(0, 2))):
+                out.append(draw(bad_message()))
+    return out
+
+
+def deliver(node: Any, sequence: list[tuple[str, bytes]]) -> None:
+    """Call the node's callback of each message's input."""
+    for kind, data in sequence:
+        if kind == 'pose':
+            node.on_pose(data)
+        elif kind == 'leader':
+            node.on_leader(data)
+        else:
+            node.on_neighbour(int(kind.rsplit('_', 1)[1]), data)
+
+
+_progress: dict[str, list[int]] = {'lockstep': [], 'realtime': []}
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_random_messages_never_reach_the_math(rclpy_context: Any, mode: str) -> None:
+    @settings(max_examples=40, deadline=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @given(message_sequence())
+    def run(sequence: list[tuple[str, bytes]]) -> None:
+        node = make_follower(rclpy_context, 1, mode)
+        try:
+            spy = StepSpy(node.follower)
+            deliver(node, sequence)
+            _progress[mode].append(len(spy.steps))
+        finally:
+            node.destroy_node()
+
+    run()
+    # the valid messages among the bad ones made the follower step, in most sequences
+    assert sum(n > 0 for n in _progress[mode]) >= len(_progress[mode]) // 2
+
+
+def test_each_drop_is_counted_by_cause(rclpy_context: Any) -> None:
+    node = make_follower(rclpy_context, 1, 'lockstep')
+    try:
+        spy = StepSpy(node.follower)
+        deliver(node, good_messages(0))
+        assert spy.steps == [0]
+        node.on_neighbour(2, _odometry(PERIOD_NS, [math.nan] * 5))            # non_finite
+        node.on_neighbour(2, _odometry(PERIOD_NS, GOOD, child='robot_4'))     # unknown id
+        node.on_neighbour(2, _odometry(0, GOOD))                              # out_of_order
+        node.on_leader(_odometry(10**6 * PERIOD_NS, GOOD))                    # future
+        node.on_pose(b'\x00\x01\x00\x00')                                     # malformed
+        node.on_leader(_odometry(PERIOD_NS, [1e9, 0, 0, 0, 0]))               # out_of_range
+        drops = node.health.drops
+        assert {c: n for c, n in drops.items() if n} == {
+            'non_finite': 1, 'unknown_robot_id': 1, 'out_of_order': 1, 'future_stamp': 1,
+            'malformed': 1, 'out_of_range': 1}
+        status = node.health.build()
+        values = {kv.key: kv.value for kv in status.values}
+        assert values['dropped:non_finite'] == '1' and values['dropped:stale'] == '0'
+        # still stepping on the good ones
+        deliver(node, good_messages(1))
+        assert spy.steps == [0, 1]
+    finally:
+        node.destroy_node()
+
+
+def test_a_message_too_old_to_use_is_dropped_as_stale(rclpy_context: Any) -> None:
+    node = make_follower(rclpy_context, 1, 'realtime', stale_after=0.05)
+    try:
+        for k in range(20):
+            node.on_pose(good_messages(k)[0][1])
+        node.on_neighbour(2, _odometry(3 * PERIOD_NS, GOOD))
+        assert node.health.drops['stale'] == 1
+    finally:
+        node.destroy_node()
+
+
+def test_realtime_skips_ahead_over_lost_poses(rclpy_context: Any) -> None:
+    node = make_follower(rclpy_context, 1, 'realtime')
+    try:
+        spy = StepSpy(node.follower)
+        for k in (0, 1, 5, 6):
+            for kind, data in good_messages(k):
+                deliver(node, [(kind, data)])
+        assert spy.steps == [0, 1, 5, 6]
+        assert node.step_gaps == 3
+    finally:
+        node.destroy_node()
+
+
+# -- the fault model ------------------------------------------------------------------------
+
+def model(data: dict) -> faults.FaultModel:
+    return faults.fault_model_from_dict(data, SCN)
+
+
+def test_no_faults_is_the_lockstep_rule() -> None:
+    link = model({}).link(2, 1, lag=1)
+    assert link.trivial
+    assert [link.wanted(k, 50) for k in range(3)] == [None, 0, 1]
+    assert model({}).link(faults.LEADER, 1, lag=0).wanted(0, 0) == 0
+
+
+def test_drops_are_reproducible_and_at_the_configured_rate() -> None:
+    data = {'seed': 5, 'default': {'drop': 0.3}}
+    a = model(data).link(2, 1, lag=1)
+    b = model(data).link(2, 1, lag=1)
+    other = model(data).link(3, 1, lag=1)
+    fates = [a.dropped(m) for m in range(20000)]
+    assert fates == [b.dropped(m) for m in range(20000)]
+    assert fates != [other.dropped(m) for m in range(20000)]
+    assert abs(np.mean(fates) - 0.3) < 0.015
+    # the fate of a step does not depend on the order of the questions
+    assert [a.dropped(m) for m in range(19999, -1, -1)] == fates[::-1]
+
+
+def test_a_dropped_estimate_falls_back_to_the_newest_usable_one() -> None:
+    link = model({'seed': 1, 'default': {'drop': 0.5}}).link(2, 1, lag=1)
+    for k in range(1, 200):
+        m = link.wanted(k, 50)
+        if m is None:                       # everything since the start was dropped
+            assert all(link.dropped(x) for x in range(k))
+            continue
+        assert m <= k - 1 and not link.dropped(m)
+        assert all(link.dropped(x) for x in range(m + 1, k))
+
+
+def test_delay_and_jitter() -> None:
+    link = model({'default': {'delay_steps': 5}}).link(2, 1, lag=1)
+    assert link.wanted(10, 50) == 4 and link.wanted(5, 50) is None
+    assert link.wanted(10, 3) is None           # older than max_age: left out
+    jitter = model({'default': {'delay_s': 0.02, 'jitter_steps': 3}}).link(2, 1, lag=1)
+    delays = {jitter.usable_from(m) - m - 1 for m in range(1000)}
+    assert delays == {2, 3, 4, 5}
+    link.receive(3, np.ones(5))
+    link.receive(4, 2 * np.ones(5))
+    m, value, _ = link.take(10, 50)
+    assert m == 4 and value.tolist() == [2.0] * 5
+
+
+def test_noise_is_added_per_message() -> None:
+    link = model({'seed': 2, 'default': {'noise_std': 0.1}}).link(3, 2, lag=1)
+    link.receive(7, np.zeros(5))
+    value, _ = link.get(7)
+    assert value.tolist() == link.get(7)[0].tolist() != [0.0] * 5
+    assert 0 < np.abs(value).max() < 1.0
+
+
+def test_partitions_cut_across_groups_only() -> None:
+    m = model({'partitions': [{'start': 1.0, 'end': 2.0, 'groups': [['leader', 1], [2, 3]]}]})
+    across, within = m.link(1, 2, lag=1), m.link(2, 3, lag=1)
+    leader = m.link(faults.LEADER, 1, lag=0)
+    assert [across.dropped(k) for k in (99, 100, 199, 200)] == [False, True, True, False]
+    assert not any(within.dropped(k) for k in range(300))
+    assert not any(leader.dropped(k) for k in range(300))
+
+
+@pytest.mark.parametrize('data, key', [
+    ({'drop': 0.1}, 'faults.drop'),
+    ({'default': {'drop': 1.5}}, 'faults.default.drop'),
+    ({'default': {'drop': math.nan}}, 'faults.default.drop'),
+    ({'default': {'delay_steps': -1}}, 'faults.default.delay_steps'),
+    ({'default': {'delay_steps': 1, 'delay_s': 0.1}}, 'faults.default.delay_s'),
+    ({'default': {'lag': 1}}, 'faults.default.lag'),
+    ({'leader': {'delay_steps': 2}}, 'faults.leader.delay_steps'),
+    ({'links': {'1>7': {'drop': 0.1}}}, 'faults.links.1>7'),
+    ({'links': {'leader>2': {'drop': 0.1}}}, 'faults.links.leader>2'),
+    ({'links': {'1~2': {'drop': 0.1}}}, 'faults.links.1~2'),
+    ({'partitions': [{'start': 2.0, 'end': 1.0, 'groups': [[1], [2]]}]},
+     'faults.partitions[0].end'),
+    ({'partitions': [{'start': 0, 'end': 1, 'groups': [[1, 2], [2]]}]},
+     'faults.partitions[0].groups[1]'),
+    ({'partitions': [{'start': 0, 'end': 1}]}, 'faults.partitions[0].groups'),
+    ({'seed': -3}, 'faults.seed'),
+])
+def test_a_bad_fault_file_names_the_key(data: dict, key: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        model(data)
+    assert info.value.key == key, str(info.value)
+
+
+def test_load_faults_reads_yaml(tmp_path: Path) -> None:
+    path = tmp_path / 'f.yaml'
+    path.write_text(yaml.safe_dump({'default': {'drop': 0.2}, 'links': {'2-3': {'drop': 0.0}}}))
+    m = faults.load_faults(path, SCN)
+    assert m.links[(1, 2)].drop == 0.2 and m.links[(2, 3)].drop == 0.0
+    assert m.links[(3, 2)].drop == 0.0 and m.active
+    with pytest.raises(ConfigError):
+        faults.load_faults(tmp_path / 'missing.yaml', SCN)
+
+
+def test_a_realtime_step_finished_after_its_deadline_is_an_overrun(
+        rclpy_context: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    from formation_control.nodes import follower_node
+
+    node = make_follower(rclpy_context, 1, 'realtime')
+    try:
+        now = [100.0]
+        monkeypatch.setattr(follower_node.time, 'monotonic', lambda: now[0])
+        step = node.follower.step
+
+        def slow_step(*args: Any, **kwargs: Any) -> Any:
+            now[0] += lateness[0]           # the step takes this long (wall)
+            return step(*args, **kwargs)
+
+        node.follower.step = slow_step
+        lateness = [0.002]
+        for k in range(3):                  # on time: pose k at 100 + k T, 2 ms per step
+            now[0] = 100.0 + 0.01 * k
+            node.on_pose(good_messages(k)[0][1])
+        assert node.overruns == 0 and node.step_index == 2
+        lateness = [0.015]                  # longer than the period: misses its deadline
+        now[0] = 100.03
+        node.on_pose(good_messages(3)[0][1])
+        assert node.overruns == 1
+        now[0] = 100.06                     # pose 4 arrives 2 periods late, computed fast
+        lateness = [0.001]
+        node.on_pose(good_messages(4)[0][1])
+        assert node.overruns == 2
+        values = {kv.key: kv.value for kv in node.health.build().values}
+        assert values['overruns'] == '2'
+    finally:
+        node.destroy_node()
