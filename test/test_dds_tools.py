@@ -334,11 +334,15 @@ def test_markers_node_draws_the_running_formation(running_system: tuple[int, Pro
         executor = SingleThreadedExecutor(context=node.context)
         executor.add_node(node)
         deadline = time.monotonic() + 60.0
-        while len(received) < 3 and time.monotonic() < deadline:
+
+        def complete() -> bool:
+            # the first arrays may come before the first /leader/state: wait for the leader
+            return len(received) >= 3 and any(m.ns == 'leader' for m in received[-1].markers)
+        while not complete() and time.monotonic() < deadline:
             assert markers.poll() is None, log_of(markers)
             executor.spin_once(timeout_sec=0.1)
         executor.shutdown(timeout_sec=0)
-    assert len(received) >= 3, log_of(markers)
+    assert complete(), log_of(markers)
     latest = received[-1].markers
     by_ns: dict[str, list[Marker]] = {}
     for marker in latest:
