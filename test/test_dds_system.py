@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from dds_support import reap
 
 from formation_control import bag
 from formation_control.core import engine
@@ -75,27 +76,17 @@ def ros_env(tmp: Path, domain_id: int | None = None) -> dict[str, str]:
     return env
 
 
-def reap(proc: subprocess.Popen, grace_s: float = 20.0) -> None:
-    """Stop ``proc`` cleanly if it still runs (SIGINT, then SIGKILL) and reap it."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    proc.wait()
-
-
 @contextmanager
-def orchestrator(tmp: Path, config: Path, *options: str,
-                 domain_id: int | None = None) -> Iterator[subprocess.Popen]:
+def orchestrator(tmp: Path, config: Path, *options: str, domain_id: int | None = None,
+                 env: dict[str, str] | None = None, name: str = 'orchestrator'
+                 ) -> Iterator[subprocess.Popen]:
     """Start ``python -m formation_control.orchestrator``; always reap it."""
     domain_id = next_domain_id() if domain_id is None else domain_id
-    out = open(tmp / f'orchestrator_{domain_id}.log', 'w+')   # noqa: SIM115 (closed below)
+    out = open(tmp / f'{name}_{domain_id}.log', 'w+')   # noqa: SIM115 (closed below)
     proc = subprocess.Popen(
         [sys.executable, '-m', 'formation_control.orchestrator', '--config', str(config),
          '--domain-id', str(domain_id), *options],
-        stdout=out, stderr=subprocess.STDOUT, env=ros_env(tmp), text=True)
+        stdout=out, stderr=subprocess.STDOUT, env={**ros_env(tmp), **(env or {})}, text=True)
     proc.log_path = out.name
     try:
         yield proc

@@ -17,7 +17,6 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -27,7 +26,8 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from test_dds_system import PAPER, RUN_TIMEOUT_S, next_domain_id, output, reap, ros_env
+from test_dds_system import PAPER, RUN_TIMEOUT_S, next_domain_id, output
+from test_dds_system import orchestrator as run_orchestrator
 
 from formation_control import bag
 from formation_control.core import engine
@@ -108,24 +108,6 @@ def _localhost(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """Keep this process's own DDS participants (the probes) on this host too."""
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     monkeypatch.setenv('ROS_LOG_DIR', str(tmp_path / 'ros_log'))
-
-
-@contextmanager
-def run_orchestrator(tmp: Path, config: Path, *options: str, domain_id: int,
-                     env: dict[str, str] | None = None, name: str = 'orchestrator'
-                     ) -> Iterator[subprocess.Popen]:
-    """Start ``python -m formation_control.orchestrator``; always reap it."""
-    out = open(tmp / f'{name}_{domain_id}.log', 'w+')   # noqa: SIM115 (closed below)
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'formation_control.orchestrator', '--config', str(config),
-         '--domain-id', str(domain_id), *options],
-        stdout=out, stderr=subprocess.STDOUT, env={**ros_env(tmp), **(env or {})}, text=True)
-    proc.log_path = out.name
-    try:
-        yield proc
-    finally:
-        reap(proc)
-        out.close()
 
 
 def wait_for(condition: Callable[[], Any], what: str, proc: subprocess.Popen | None = None,
