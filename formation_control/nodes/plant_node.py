@@ -102,6 +102,7 @@ class PlantNode(FormationNode):
         self.timed_out: dict[int, float] = {}    # robot id -> sim time it was given up on
         self._started_wait = time.monotonic()
         self._step_published_at = 0.0
+        self._latencies_ms: list[float] = []    # pose k published -> effort k received
         self._run_started = 0.0
         self._tick_timer = None
         self.summary: dict | None = None
@@ -260,6 +261,8 @@ class PlantNode(FormationNode):
             self.health.drop(checked, topic)
             return
         k, effort = checked, decoded[1]
+        if k == self.k:
+            self._latencies_ms.append(1e3 * (time.monotonic() - self._step_published_at))
         if self.mode == 'realtime':
             self.effort[n] = effort
             self.effort_step[n] = k
@@ -334,6 +337,10 @@ class PlantNode(FormationNode):
             'not_waited_for': [rid for rid, live in zip(self.ids, self.live, strict=True)
                                if not live],
         }
+        if self._latencies_ms:
+            p50, p99 = np.percentile(self._latencies_ms, [50, 99])
+            summary['latency_ms'] = {'p50': float(p50), 'p99': float(p99),
+                                     'count': len(self._latencies_ms)}
         misses = ''
         if self.mode == 'realtime':
             misses = f', deadline misses {summary["deadline_misses"]}'
