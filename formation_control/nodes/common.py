@@ -650,6 +650,15 @@ class FormationNode(Node):
                                          read_only=read_only)
         return self.declare_parameter(name, default, descriptor).value
 
+    def estimate_reliability(self, description: str) -> str:
+        """Declare the read-only ``estimate_reliability`` parameter and return its value."""
+        reliability = to_str('estimate_reliability', self.parameter(
+            'estimate_reliability', 'reliable', description, read_only=True))
+        if reliability not in RELIABILITIES:
+            raise ConfigError('estimate_reliability', f'must be one of '
+                              f'{list(RELIABILITIES)}, got {reliability!r}')
+        return reliability
+
     def default_use_sim_time(self, enabled: bool) -> None:
         """Make ``enabled`` the default of ``use_sim_time`` unless it was given explicitly."""
         # rclpy declares use_sim_time itself (default false) before a subclass can; the

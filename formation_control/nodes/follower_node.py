@@ -205,12 +205,8 @@ class FollowerNode(FormationNode):
         fault_file = to_str('faults', self.parameter(
             'faults', '', 'fault injection: network fault file applied to what this '
             'follower receives (formation_control.faults); empty: none', read_only=True))
-        reliability = to_str('estimate_reliability', self.parameter(
-            'estimate_reliability', 'reliable', 'QoS of the leader_estimate topics: '
-            'reliable | best_effort', read_only=True))
-        if reliability not in common.RELIABILITIES:
-            raise ConfigError('estimate_reliability', f'must be one of '
-                              f'{list(common.RELIABILITIES)}, got {reliability!r}')
+        reliability = self.estimate_reliability('QoS of the leader_estimate topics: '
+                                                'reliable | best_effort')
         self.crash_at_step = to_int('crash_at_step', self.parameter(
             'crash_at_step', -1, 'test hook: raise an exception at this step, as a crash '
             'would (-1: never)', read_only=True))
@@ -326,18 +322,30 @@ class FollowerNode(FormationNode):
         self._poses[k] = pose
         self._lockstep_steps()
 
+    def _accept_estimate(self, topic: str, link: faults.Link, data: bytes
+                         ) -> tuple[int, np.ndarray, float] | None:
+        """Decode and validate a leader state or estimate; None if it was dropped.
+
+        Besides ``_accept``'s checks, a message older than ``max_age`` steps is stale.
+        """
+        accepted = self._accept(topic, common.decode_odometry_input(data),
+                                LEADER_CHILD_FRAME, link.newest)
+        if accepted is None:
+            return None
+        k = accepted[0]
+        if k < self.step_index - self.max_age:
+            link.newest = k
+            self.health.drop('stale', topic, f'step {k} at step {self.step_index}')
+            return None
+        return accepted
+
     def on_leader(self, data: bytes) -> None:
         """Take a serialised /leader/state (linked followers only)."""
         link = self.leader_in
-        accepted = self._accept(LEADER_TOPIC, common.decode_odometry_input(data),
-                                LEADER_CHILD_FRAME, link.newest)
+        accepted = self._accept_estimate(LEADER_TOPIC, link, data)
         if accepted is None:
             return
         k, state, _ = accepted
-        if k < self.step_index - self.max_age:
-            link.newest = k
-            self.health.drop('stale', LEADER_TOPIC, f'step {k} at step {self.step_index}')
-            return
         link.receive(k, state, 0.0)
         if self.leader_silent:
             self.leader_silent = False
@@ -349,15 +357,10 @@ class FollowerNode(FormationNode):
         """Take a serialised /robot_j/leader_estimate of graph neighbour j."""
         topic = robot_topic(j, 'leader_estimate')
         link = self.links[j]
-        accepted = self._accept(topic, common.decode_odometry_input(data),
-                                LEADER_CHILD_FRAME, link.newest)
+        accepted = self._accept_estimate(topic, link, data)
         if accepted is None:
             return
         k, estimate, info = accepted
-        if k < self.step_index - self.max_age:
-            link.newest = k
-            self.health.drop('stale', topic, f'step {k} at step {self.step_index}')
-            return
         link.receive(k, estimate, info)
         if j in self.silent:
             self.silent.discard(j)

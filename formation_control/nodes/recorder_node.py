@@ -44,12 +44,8 @@ class RecorderNode(FormationNode):
         if storage not in bag.STORAGES:
             raise ConfigError('storage', f'must be one of {sorted(bag.STORAGES)}, '
                               f'got {storage!r}')
-        reliability = to_str('estimate_reliability', self.parameter(
-            'estimate_reliability', 'reliable', 'QoS of the followers\' leader_estimate '
-            'topics: reliable | best_effort', read_only=True))
-        if reliability not in common.RELIABILITIES:
-            raise ConfigError('estimate_reliability', f'must be one of '
-                              f'{list(common.RELIABILITIES)}, got {reliability!r}')
+        reliability = self.estimate_reliability('QoS of the followers\' leader_estimate '
+                                                'topics: reliable | best_effort')
         known = common.run_topics(scn)
         topics = to_str_list('topics', self.parameter(
             'topics', list(known), 'topics to record (default: every topic of the run)'))
