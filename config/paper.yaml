@@ -71,3 +71,4 @@ variant:
   controller: shunting
   observer: eso
   comm_noise_std: 0.0
+  consensus: paper        # eq 3 as printed (the sum over neighbours), with the printed gains

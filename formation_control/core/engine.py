@@ -19,7 +19,7 @@ import numpy as np
 from formation_control.core import graph, model
 from formation_control.core.angles import roundtrip_yaw, wrap
 from formation_control.core.follower import follower_step, initial_state, noise_generator
-from formation_control.core.leader import leader_state
+from formation_control.core.leader import leader_state, slot_positions
 from formation_control.core.params import Scenario
 from formation_control.core.recording import RunArrays
 
@@ -60,6 +60,7 @@ def run(scn: Scenario, duration: float | None = None,
     n = len(ids)
     rec = RunArrays.empty(steps, ids, scn.to_dict(), period)
     offsets = np.array([f.offset for f in scn.followers], dtype=float)
+    frames = scn.leader_frame
     links = scn.leader_links
     truth = initial_truth(np.array([f.initial_pose for f in scn.followers], dtype=float))
     coeffs = disturbance_coefficients(scn)
@@ -77,7 +78,8 @@ def run(scn: Scenario, duration: float | None = None,
         leader[2] = roundtrip_yaw(leader[2])     # as decoded from /leader/state
         noise = np.stack([r.normal(0.0, std, size=5) for r in rngs]) if rngs else None
         out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (n, 5)), links,
-                            published[nbr_index], nbr_weight, offsets, noise)
+                            published[nbr_index], nbr_weight, offsets, noise,
+                            leader_frame=frames)
         rec.leader[k] = true_leader
         rec.truth[k] = truth
         rec.pose[k] = pose
@@ -121,6 +123,7 @@ def run_batch(scn: Scenario, initial_poses: np.ndarray, disturbance_coeffs: np.n
     m, n = initial_poses.shape[:2]
     offsets = np.broadcast_to(np.array([f.offset for f in scn.followers], float), (m, n, 2))
     links = np.broadcast_to(scn.leader_links, (m, n))
+    frames = np.broadcast_to(scn.leader_frame, (m, n))
     truth = initial_truth(initial_poses.astype(float))
     nbr_index, nbr_weight = graph.neighbour_table(scn.adjacency)
     weights = np.broadcast_to(nbr_weight, (m,) + nbr_weight.shape)
@@ -139,8 +142,9 @@ def run_batch(scn: Scenario, initial_poses: np.ndarray, disturbance_coeffs: np.n
         leader = leader_message(scn, k)
         noise = rng.normal(0.0, std, size=(m, n, 5)) if rng is not None else None
         out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (m, n, 5)), links,
-                            published[:, nbr_index], weights, offsets, noise)
-        slot = leader_state(scn.leader, t)[:2] - offsets
+                            published[:, nbr_index], weights, offsets, noise,
+                            leader_frame=frames)
+        slot = slot_positions(leader_state(scn.leader, t), offsets, frames)
         err = np.hypot(*(truth[..., :2] - slot).transpose(2, 0, 1))
         if k >= steps - last5:
             sq_sum += err ** 2

@@ -13,6 +13,18 @@ with phi = tanh for the proposed estimator (PDE) and phi = sign for the conventi
 discontinuous estimator (CDE); alpha(t) = max(exp(-c t), alpha_min). The position
 estimates follow eq 6. The floor alpha_min is ours (docs/paper-notes.md): without it
 tanh(e/alpha) becomes sign(e) and the proposed estimator turns into the CDE.
+
+Two choices of ours (docs/paper-notes.md, "Eqs 3-6"):
+
+- ``normalised`` consensus (the default): follower i divides its consensus error by the
+  total weight it heard this step, w_i = sum_j a_ij + a_i0, so that the error is its own
+  estimate minus the weighted average of what it heard. That is eq 4 with the per-follower
+  gains k_a/w_i, k_b and boundary layer w_i alpha; with T (k_a + k_b/alpha_min) <= 1 and
+  T k_x <= 1 every sampled update is a convex combination of the follower's estimate, its
+  neighbours' and the leader's, on any graph. ``paper`` is eq 3 as printed (the sum).
+- the consensus correction of eq 6 is bounded: k e is replaced by u tanh(|k e|/u) k e/|k e|
+  (u = ``max_position_correction`` [m/s], ``max_heading_correction`` [rad/s] for the
+  heading), linear near consensus, so that an estimate moves at most at |v_hat| + u.
 """
 
 from __future__ import annotations
@@ -24,6 +36,7 @@ import numpy as np
 from formation_control.core.angles import stack_last, wrap
 
 ESTIMATORS = ('proposed', 'cde')
+CONSENSUS = ('normalised', 'paper')
 
 
 @dataclass(frozen=True)
@@ -39,6 +52,8 @@ class EstimatorGains:
     ktheta: float = 5.0
     c: float = 1.0            # alpha(t) = exp(-c t)
     alpha_min: float = 0.1    # floor of alpha(t)
+    max_position_correction: float = 2.0    # bound of the eq 6 correction of x, y [m/s]
+    max_heading_correction: float = 2.0     # bound of the eq 6 correction of theta [rad/s]
 
 
 def alpha(gains: EstimatorGains, t: float) -> float:
@@ -47,19 +62,35 @@ def alpha(gains: EstimatorGains, t: float) -> float:
 
 
 def consensus_error(own: np.ndarray, neighbours: np.ndarray, weights: np.ndarray,
-                    leader: np.ndarray, leader_gain: np.ndarray) -> np.ndarray:
+                    leader: np.ndarray, leader_gain: np.ndarray, normalise: bool = False
+                    ) -> np.ndarray:
     """Consensus errors of eqs 3 and 5 for every component.
 
     own (..., 5); neighbours (..., D, 5) the estimates heard from up to D neighbours;
     weights (..., D) their a_ij (0 pads absent neighbours); leader (..., 5) the leader
     state where heard (any finite value where leader_gain is 0); leader_gain (...,) a_i0.
+    ``normalise`` divides by the total weight heard, w_i = sum_j a_ij + a_i0 (0 where
+    nothing was heard).
     """
     diff = own[..., None, :] - neighbours
     diff[..., 2] = wrap(diff[..., 2])
     err = np.einsum('...d,...dc->...c', weights, diff)
     to_leader = own - leader
     to_leader[..., 2] = wrap(to_leader[..., 2])
-    return err + leader_gain[..., None] * np.where(leader_gain[..., None] > 0, to_leader, 0.0)
+    err = err + leader_gain[..., None] * np.where(leader_gain[..., None] > 0, to_leader, 0.0)
+    if normalise:
+        total = weights.sum(axis=-1) + leader_gain
+        err = err / np.where(total > 0, total, 1.0)[..., None]
+    return err
+
+
+def bounded_correction(correction: np.ndarray, bound: float) -> np.ndarray:
+    """Smoothly bound the norm of a correction (..., K) to ``bound``: u tanh(|c|/u) c/|c|.
+
+    Linear near zero (slope 1), so the consensus near agreement is eq 6 unchanged.
+    """
+    x = np.sqrt(np.sum(correction * correction, axis=-1, keepdims=True)) / bound
+    return correction * (np.tanh(x) / np.maximum(x, 1e-300))    # tanh(x)/x, 0 at x = 0
 
 
 def predict_estimate(estimate: np.ndarray, age: np.ndarray | float) -> np.ndarray:
@@ -90,10 +121,16 @@ def estimator_rate(estimate: np.ndarray, error: np.ndarray, gains: EstimatorGain
     else:
         raise ValueError(f'unknown estimator {kind!r}; choose one of {ESTIMATORS}')
     theta, v = estimate[..., 2], estimate[..., 3]
+    # eq 6's corrections k e, bounded smoothly (bounded_correction, written out for speed)
+    px, py = gains.kx * error[..., 0], gains.ky * error[..., 1]
+    x = np.sqrt(px * px + py * py) / gains.max_position_correction
+    scale = np.tanh(x) / np.maximum(x, 1e-300)
+    bound_th = gains.max_heading_correction
+    heading = bound_th * np.tanh(gains.ktheta * error[..., 2] / bound_th)
     return stack_last(
-        v * np.cos(theta) - gains.kx * error[..., 0],
-        v * np.sin(theta) - gains.ky * error[..., 1],
-        estimate[..., 4] - gains.ktheta * error[..., 2],
+        v * np.cos(theta) - scale * px,
+        v * np.sin(theta) - scale * py,
+        estimate[..., 4] - heading,
         -gains.ka1 * error[..., 3] - gains.kb1 * switch_v,
         -gains.ka2 * error[..., 4] - gains.kb2 * switch_w,
     )

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from formation_control.core import dynamic, estimator, kinematic, observer
-from formation_control.core.angles import roundtrip_yaw
-from formation_control.core.model import body_to_wheel
+from formation_control.core.angles import roundtrip_yaw, stack_last
+from formation_control.core.model import body_to_wheel, clip_wheel_torques, wheel_to_body
 from formation_control.core.params import Scenario
 
 
@@ -73,7 +73,8 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
                   leader: np.ndarray, leader_gain: np.ndarray, neighbours: np.ndarray,
                   weights: np.ndarray, offset: np.ndarray,
                   noise: np.ndarray | None = None,
-                  neighbour_age: np.ndarray | None = None, gap: int = 1) -> FollowerOutput:
+                  neighbour_age: np.ndarray | None = None, gap: int = 1,
+                  leader_frame: np.ndarray | None = None) -> FollowerOutput:
     """Advance follower(s) by control step k in place and return what they publish.
 
     pose (S, 3) measured; leader (S, 5) leader state k (ignored where leader_gain is 0);
@@ -81,7 +82,8 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
     (0 where absent); offset (S, 2); noise (S, 5) added to the published estimate;
     neighbour_age (S, D) how old each neighbour estimate is [s] (default: one period);
     gap: steps since this follower's previous step (more than 1 when inputs were lost in a
-    realtime run: the observer predicts, and the own estimate is carried, over the gap).
+    realtime run: the observer predicts, and the own estimate is carried, over the gap);
+    leader_frame (S,) bool: whose offset is in the leader's frame (default: none).
     """
     period = scn.scenario.control_period
     t = k * period
@@ -105,27 +107,38 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
         own = estimator.predict_estimate(own, (gap - 1) * period)
     if k == 0:
         weights = np.zeros_like(weights)
+        if leader_frame is not None and np.any(leader_frame):
+            # the slot implies the leader at pose + R(theta) offset for a leader-frame offset
+            # (initial_state added the offset unrotated, as for the world frame)
+            c, s = np.cos(own[..., 2]), np.sin(own[..., 2])
+            turned = stack_last(pose[..., 0] + c * offset[..., 0] - s * offset[..., 1],
+                                pose[..., 1] + s * offset[..., 0] + c * offset[..., 1])
+            own[..., :2] = np.where(np.asarray(leader_frame)[..., None], turned, own[..., :2])
         # A follower that hears the leader starts from the leader's pose; the velocity
         # estimates start at rest either way, which is what makes the command start at 0.
         linked = (leader_gain > 0)[..., None]
         own[..., :3] = np.where(linked, leader[..., :3], own[..., :3])
     heard = estimator.predict_estimate(neighbours, period if neighbour_age is None
                                        else neighbour_age)
-    error = estimator.consensus_error(own, heard, weights, leader, leader_gain)
+    error = estimator.consensus_error(own, heard, weights, leader, leader_gain,
+                                      normalise=variant.consensus == 'normalised')
     leader_rate = estimator.estimator_rate(own, error, g.estimator, t, variant.estimator)
 
     # 3. kinematic controller
     own_pose = xhat[..., :3]
     own_rate = kinematic.pose_rate(xhat[..., 2:5])
     kin = kinematic.command(variant.controller, own, leader_rate, own_pose, own_rate,
-                            offset, state.shunting, g.kinematic)
+                            offset, state.shunting, g.kinematic, leader_frame)
     if variant.controller == 'shunting':
         state.shunting = kinematic.shunting_step(state.shunting, kin.errors[..., 0],
                                                  g.kinematic, period)
 
-    # 4. torque controller
+    # 4. torque controller, clipped to the wheel torque limit (the observer then predicts
+    #    with the torque the motors are asked for, which they deliver below top speed)
     tau = dynamic.torque(scn.robot, g.dynamic, kin.cmd, kin.cmd_rate, xhat[..., 3:5],
                          xhat[..., 5:7])
+    effort = clip_wheel_torques(scn.robot, body_to_wheel(tau))
+    tau = wheel_to_body(effort)
     state.tau_body = tau
 
     published = own.copy()
@@ -136,7 +149,7 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
     return FollowerOutput(leader_estimate=published, state_estimate=xhat[..., :5].copy(),
                           disturbance_estimate=xhat[..., 5:7].copy(), cmd=kin.cmd,
                           cmd_rate=kin.cmd_rate, tracking_error=kin.errors,
-                          effort=body_to_wheel(tau))
+                          effort=effort)
 
 
 def noise_generator(scn: Scenario, robot_id: int) -> np.random.Generator:
@@ -155,6 +168,7 @@ class Follower:
         self.neighbours = scn.neighbours_of(robot_id)    # id -> a_ij
         self.leader_link = float(spec.leader_link)
         self.offset = np.array(spec.offset, dtype=float)
+        self.leader_frame = np.array(spec.offset_frame == 'leader')
         self._state: FollowerState | None = None
         self._noise = noise_generator(scn, robot_id)
         self.step_index = -1
@@ -198,6 +212,7 @@ class Follower:
         if std > 0:
             noise = self._noise.normal(0.0, std, size=5)
         out = follower_step(self.scenario, self._state, k, pose, leader_arr, gain, values,
-                            weights, self.offset, noise, neighbour_age=ages, gap=gap)
+                            weights, self.offset, noise, neighbour_age=ages, gap=gap,
+                            leader_frame=self.leader_frame)
         self.step_index = k
         return out

@@ -102,3 +102,32 @@ def acceleration_bounds(p: LeaderParams, duration: float, dt: float = 1e-3) -> t
     dv = np.abs(np.diff(st[:, 3])) / dt
     dw = np.abs(np.diff(st[:, 4])) / dt
     return float(dv.max(initial=0.0)), float(dw.max(initial=0.0))
+
+
+def curvature_range(p: LeaderParams, duration: float, dt: float = 1e-2) -> tuple[float, float]:
+    """Smallest and largest signed curvature omega0/v0 of the path [1/m] over the run.
+
+    Sampled where the leader moves (v0 above 1 % of its peak); (0, 0) for a leader at rest.
+    """
+    t = np.arange(0.0, duration + dt, dt)
+    st = leader_state(p, t)
+    moving = st[:, 3] > 0.01 * max(float(st[:, 3].max(initial=0.0)), 1e-12)
+    if not np.any(moving):
+        return 0.0, 0.0
+    kappa = st[moving, 4] / st[moving, 3]
+    return float(kappa.min()), float(kappa.max())
+
+
+def slot_positions(leader: np.ndarray, offsets: np.ndarray, leader_frame: np.ndarray
+                   ) -> np.ndarray:
+    """Return formation slots (..., N, 2) from leader states (..., 5) and offsets (N, 2).
+
+    slot = p0 - offset (world frame, the paper) or p0 - R(theta0) offset (leader frame).
+    """
+    leader = np.asarray(leader, dtype=float)
+    offsets = np.asarray(offsets, dtype=float)
+    theta = np.where(np.asarray(leader_frame, bool), leader[..., None, 2], 0.0)
+    c, s = np.cos(theta), np.sin(theta)
+    dx, dy = offsets[..., 0], offsets[..., 1]
+    return np.stack([leader[..., None, 0] - (c * dx - s * dy),
+                     leader[..., None, 1] - (s * dx + c * dy)], axis=-1)

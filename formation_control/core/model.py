@@ -4,6 +4,14 @@ The dynamics are eq 2 with the two sign repairs recorded in docs/paper-notes.md:
 yaw damping is -b d1/(2 m2) omega (damping, not anti-damping) and the yaw Coriolis term
 is -c v omega/(b m2) (as in eq 23; with it the Coriolis terms exchange energy between
 the translational and rotational modes without creating any).
+
+Actuator limits (ours; the paper has none): each wheel's motor delivers at most
+``wheel_torque_max`` in either direction, and its drive torque fades linearly to zero over
+the last ``SPEED_BAND`` of ``wheel_speed_max`` (a motor at its top speed cannot push
+harder; braking is always available). The plant integrator applies them at every RK4
+stage from the wheel speeds (v -+ b omega)/r, so the robot cannot be driven beyond its
+top wheel speed, whatever the controller asks (an external disturbance can still push it,
+as it can a real robot).
 """
 
 from __future__ import annotations
@@ -26,6 +34,15 @@ class RobotParams:
     b: float = 0.75        # half wheelbase [m]
     c: float = 0.135       # Coriolis / centripetal coefficient [-]
     r: float = 0.15        # wheel radius [m]
+    # Actuator limits (optional keys). Torques use eq 2's convention (input gain r/(2 m),
+    # about 1/r^2 = 44 times a physical wheel model's: 100 here is about 2.3 N m at a real
+    # wheel). The section 4 scenario peaks at 82 N m and 15.4 rad/s (2.3 m/s at the rim).
+    # Against d1 = 10 the torque limit holds the robot at about 18 rad/s (2.7 m/s).
+    wheel_torque_max: float = 100.0   # per wheel [N m]
+    wheel_speed_max: float = 20.0     # per wheel [rad/s]: 3 m/s rim speed at r = 0.15 m
+
+#: Fraction of the top wheel speed over which the drive torque fades to zero.
+SPEED_BAND = 0.1
 
 
 @dataclass(frozen=True)
@@ -73,6 +90,41 @@ def _constants(robot: RobotParams) -> tuple[float, ...]:
     return (robot.m1, robot.m2, robot.d1, robot.d2, robot.b, robot.c, robot.r)
 
 
+def _limits(robot: RobotParams) -> tuple[float, float]:
+    return (robot.wheel_torque_max, robot.wheel_speed_max)
+
+
+def _saturate(b, r, torque_max, speed_max, v, omega, tau_a, tau_b):
+    """Body torques [tau_a, tau_b] the motors deliver at body velocity (v, omega).
+
+    Plain arithmetic and ufuncs, so that the same source serves numpy arrays and the
+    compiled plant integrator's scalars.
+    """
+    band = SPEED_BAND * speed_max
+    speed_left, speed_right = (v - b * omega) / r, (v + b * omega) / r
+    left = np.minimum(np.maximum(
+        0.5 * (tau_a - tau_b),
+        -torque_max * np.minimum(1.0, np.maximum(0.0, (speed_max + speed_left) / band))),
+        torque_max * np.minimum(1.0, np.maximum(0.0, (speed_max - speed_left) / band)))
+    right = np.minimum(np.maximum(
+        0.5 * (tau_a + tau_b),
+        -torque_max * np.minimum(1.0, np.maximum(0.0, (speed_max + speed_right) / band))),
+        torque_max * np.minimum(1.0, np.maximum(0.0, (speed_max - speed_right) / band)))
+    return left + right, right - left
+
+
+def saturate(robot: RobotParams, velocity: np.ndarray, tau_body: np.ndarray) -> np.ndarray:
+    """Body torques (..., 2) the motors deliver at velocities [v, omega] (..., 2)."""
+    tau_a, tau_b = _saturate(robot.b, robot.r, *_limits(robot), velocity[..., 0],
+                             velocity[..., 1], tau_body[..., 0], tau_body[..., 1])
+    return stack_last(tau_a, tau_b)
+
+
+def clip_wheel_torques(robot: RobotParams, tau_wheels: np.ndarray) -> np.ndarray:
+    """Wheel torques [left, right] (..., 2) clipped to +-wheel_torque_max."""
+    return np.clip(tau_wheels, -robot.wheel_torque_max, robot.wheel_torque_max)
+
+
 def damping_terms(robot: RobotParams, v: np.ndarray, omega: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Velocity-dependent accelerations of eq 2 (damping + Coriolis), without inputs."""
@@ -109,12 +161,14 @@ def body_to_wheel(tau_body: np.ndarray) -> np.ndarray:
     return stack_last(0.5 * (tau_a - tau_b), 0.5 * (tau_a + tau_b))
 
 
-def _integrate_rk4(consts, state, tau, coeffs, t0, period, substeps, out):
+def _integrate_rk4(consts, limits, state, tau, coeffs, t0, period, substeps, out):
     """RK4 over one control period for each robot, scalar loops (compiled when possible).
 
-    state (n, 5), tau (n, 2) held, coeffs (n, 2, 4) disturbance sinusoids; writes ``out``.
+    state (n, 5), tau (n, 2) held (the commanded torque; the actuator limits are applied
+    at every stage), coeffs (n, 2, 4) disturbance sinusoids; writes ``out``.
     """
     m1, m2, d1, d2, b, c, r = consts
+    tmax, smax = limits
     h = period / substeps
     for i in range(state.shape[0]):
         x, y, th, v, w = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4]
@@ -126,16 +180,20 @@ def _integrate_rk4(consts, state, tau, coeffs, t0, period, substeps, out):
                 for ch in range(2):
                     dist[2 * q + ch] = (coeffs[i, ch, 0] + coeffs[i, ch, 1]
                                         * np.sin(coeffs[i, ch, 2] * tq + coeffs[i, ch, 3]))
-            a1v, a1w = _accel(m1, m2, d1, d2, b, c, r, v, w, ta, tb, dist[0], dist[1])
+            sa, sb = _sat(b, r, tmax, smax, v, w, ta, tb)
+            a1v, a1w = _accel(m1, m2, d1, d2, b, c, r, v, w, sa, sb, dist[0], dist[1])
             k1 = (v * np.cos(th), v * np.sin(th), w, a1v, a1w)
             th2, v2, w2 = th + 0.5 * h * k1[2], v + 0.5 * h * a1v, w + 0.5 * h * a1w
-            a2v, a2w = _accel(m1, m2, d1, d2, b, c, r, v2, w2, ta, tb, dist[2], dist[3])
+            sa, sb = _sat(b, r, tmax, smax, v2, w2, ta, tb)
+            a2v, a2w = _accel(m1, m2, d1, d2, b, c, r, v2, w2, sa, sb, dist[2], dist[3])
             k2 = (v2 * np.cos(th2), v2 * np.sin(th2), w2, a2v, a2w)
             th3, v3, w3 = th + 0.5 * h * k2[2], v + 0.5 * h * a2v, w + 0.5 * h * a2w
-            a3v, a3w = _accel(m1, m2, d1, d2, b, c, r, v3, w3, ta, tb, dist[2], dist[3])
+            sa, sb = _sat(b, r, tmax, smax, v3, w3, ta, tb)
+            a3v, a3w = _accel(m1, m2, d1, d2, b, c, r, v3, w3, sa, sb, dist[2], dist[3])
             k3 = (v3 * np.cos(th3), v3 * np.sin(th3), w3, a3v, a3w)
             th4, v4, w4 = th + h * k3[2], v + h * a3v, w + h * a3w
-            a4v, a4w = _accel(m1, m2, d1, d2, b, c, r, v4, w4, ta, tb, dist[4], dist[5])
+            sa, sb = _sat(b, r, tmax, smax, v4, w4, ta, tb)
+            a4v, a4w = _accel(m1, m2, d1, d2, b, c, r, v4, w4, sa, sb, dist[4], dist[5])
             k4 = (v4 * np.cos(th4), v4 * np.sin(th4), w4, a4v, a4w)
             x += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
             y += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
@@ -148,9 +206,11 @@ def _integrate_rk4(consts, state, tau, coeffs, t0, period, substeps, out):
 try:    # The plant's inner loop, compiled when numba is there (a 30-100x faster engine).
     import numba
     _accel = numba.njit(cache=True)(_accelerations)
+    _sat = numba.njit(cache=True)(_saturate)
     _integrate_compiled = numba.njit(cache=True)(_integrate_rk4)
 except ImportError:    # pragma: no cover - the same loops, interpreted
     _accel = _accelerations
+    _sat = _saturate
     _integrate_compiled = None
 
 
@@ -172,8 +232,8 @@ def integrate(robot: RobotParams, state: np.ndarray, tau_body: np.ndarray,
     coeffs = np.ascontiguousarray(disturbance_coeffs, dtype=float).reshape(-1, 2, 4)
     out = np.empty_like(flat)
     if _integrate_compiled is not None:
-        _integrate_compiled(_constants(robot), flat, tau, coeffs, float(t0), float(period),
-                            int(substeps), out)
+        _integrate_compiled(_constants(robot), _limits(robot), flat, tau, coeffs, float(t0),
+                            float(period), int(substeps), out)
     else:
         _integrate_vectorised(robot, flat, tau, coeffs, t0, period, substeps, out)
     return out.reshape(shape)
@@ -185,12 +245,16 @@ def _integrate_vectorised(robot: RobotParams, state: np.ndarray, tau: np.ndarray
     """Numpy version of ``_integrate_rk4`` (same scheme) for machines without numba."""
     h = period / substeps
     x = state
+
+    def rate(s: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        return state_derivative(robot, s, saturate(robot, s[..., 3:5], tau), delta)
+
     for j in range(substeps):
         t = t0 + j * h
-        k1 = state_derivative(robot, x, tau, disturbance(coeffs, t))
+        k1 = rate(x, disturbance(coeffs, t))
         d_mid = disturbance(coeffs, t + 0.5 * h)
-        k2 = state_derivative(robot, x + 0.5 * h * k1, tau, d_mid)
-        k3 = state_derivative(robot, x + 0.5 * h * k2, tau, d_mid)
-        k4 = state_derivative(robot, x + h * k3, tau, disturbance(coeffs, t + h))
+        k2 = rate(x + 0.5 * h * k1, d_mid)
+        k3 = rate(x + 0.5 * h * k2, d_mid)
+        k4 = rate(x + h * k3, disturbance(coeffs, t + h))
         x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     out[...] = x

@@ -4,7 +4,13 @@
 the reason: unknown or missing keys, wrong types, non-finite or non-positive values, a
 graph that is not connected or symmetric, no follower linked to the leader, H not
 positive definite (Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not
-stable when sampled, k_b below the leader's acceleration bound (Theorem 1).
+stable when sampled, k_b below the leader's acceleration bound (Theorem 1), a sampled
+consensus that is unstable (with the values that would be stable), a leader-frame slot
+that the leader's turns would make reverse.
+
+The ``gains`` section, and each of its groups, may be left out: a missing group is
+designed for the scenario's period, robot and leader (``core/design.py``); a group that
+is given is taken as it is and checked.
 """
 
 from __future__ import annotations
@@ -19,12 +25,18 @@ from typing import Any
 import numpy as np
 import yaml
 
+from formation_control.core import design
 from formation_control.core import graph as graph_mod
 from formation_control.core import observer as observer_mod
 from formation_control.core.dynamic import DynamicGains
-from formation_control.core.estimator import ESTIMATORS, EstimatorGains
+from formation_control.core.estimator import CONSENSUS, ESTIMATORS, EstimatorGains
 from formation_control.core.kinematic import CONTROLLERS, KinematicGains
-from formation_control.core.leader import TRAJECTORIES, LeaderParams, acceleration_bounds
+from formation_control.core.leader import (
+    TRAJECTORIES,
+    LeaderParams,
+    acceleration_bounds,
+    curvature_range,
+)
 from formation_control.core.model import DisturbanceParams, RobotParams, Sinusoid
 from formation_control.core.observer import OBSERVERS, ObserverGains
 
@@ -59,6 +71,7 @@ class FollowerSpec:
     initial_pose: tuple[float, float, float]      # x, y, theta
     leader_link: float = 0.0                      # a_i0
     disturbance: DisturbanceParams = DisturbanceParams()
+    offset_frame: str = 'world'                   # world (the paper) | leader (turns with it)
 
 
 @dataclass(frozen=True)
@@ -69,6 +82,7 @@ class Variant:
     controller: str = 'shunting'      # shunting | backstepping | smc
     observer: str = 'eso'             # eso | none (pose differences, no compensation)
     comm_noise_std: float = 0.0       # Gaussian noise on communicated estimates
+    consensus: str = 'normalised'     # normalised (weighted average) | paper (eq 3's sum)
 
 
 @dataclass(frozen=True)
@@ -79,6 +93,13 @@ class Gains:
     observer: ObserverGains
     kinematic: KinematicGains
     dynamic: DynamicGains
+
+
+#: Frames a follower's offset may be given in.
+FRAMES = ('world', 'leader')
+
+#: Gains used when a scenario is too broken to design from (validate() then refuses it).
+_FALLBACK = Gains(EstimatorGains(), ObserverGains(), KinematicGains(), DynamicGains())
 
 
 @dataclass(frozen=True)
@@ -103,6 +124,11 @@ class Scenario:
     def leader_links(self) -> np.ndarray:
         """a_i0 per follower."""
         return np.array([f.leader_link for f in self.followers], dtype=float)
+
+    @property
+    def leader_frame(self) -> np.ndarray:
+        """Per follower: is its offset in the leader's frame (bool)."""
+        return np.array([f.offset_frame == 'leader' for f in self.followers], dtype=bool)
 
     @property
     def steps(self) -> int:
@@ -166,12 +192,13 @@ class Scenario:
 #: Keys that may be left out (they take the dataclass default).
 OPTIONAL: dict[type, set[str]] = {
     Settings: {'name', 'seed', 'plant_substeps'},
-    FollowerSpec: {'leader_link', 'disturbance'},
+    FollowerSpec: {'leader_link', 'disturbance', 'offset_frame'},
+    RobotParams: {'wheel_torque_max', 'wheel_speed_max'},
     DisturbanceParams: {'delta1', 'delta2'},
     Sinusoid: {'bias', 'amplitude', 'frequency', 'phase'},
-    KinematicGains: {'smc_eta_v', 'smc_eta_omega'},
-    EstimatorGains: {'alpha_min'},
-    Variant: {'estimator', 'controller', 'observer', 'comm_noise_std'},
+    KinematicGains: {'smc_eta_v', 'smc_eta_omega', 'omega_max'},
+    EstimatorGains: {'alpha_min', 'max_position_correction', 'max_heading_correction'},
+    Variant: {'estimator', 'controller', 'observer', 'comm_noise_std', 'consensus'},
 }
 
 #: Keys a leader section may have, per trajectory.
@@ -273,7 +300,7 @@ def scenario_from_dict(data: Any) -> Scenario:
     for name in data:
         if name not in sections:
             raise ConfigError(str(name), f'unknown key; allowed keys are {sorted(sections)}')
-    for name in sections - {'variant'}:
+    for name in sections - {'variant', 'gains'}:
         if name not in data:
             raise ConfigError(name, 'missing required section')
     settings = _build(Settings, data['scenario'], 'scenario')
@@ -302,9 +329,42 @@ def scenario_from_dict(data: Any) -> Scenario:
     if 'adjacency' not in graph_data:
         raise ConfigError('graph.adjacency', 'missing required key')
     adjacency = _adjacency(graph_data['adjacency'], len(followers))
-    gains = _build(Gains, data['gains'], 'gains')
     variant = _build(Variant, data.get('variant', {}), 'variant')
+    # the paper's consensus sums the errors: designed gains are divided by the largest w_i
+    weight = 1.0 if variant.consensus != 'paper' else \
+        max(1.0, float(np.max(adjacency.sum(axis=1) + [f.leader_link for f in followers])))
+    gains = _gains(data.get('gains', {}), settings, leader, robot, weight)
     return validate(Scenario(settings, leader, robot, followers, adjacency, gains, variant))
+
+
+def _gains(data: Any, settings: Settings, leader: LeaderParams, robot: RobotParams,
+           weight: float) -> Gains:
+    """Return the given gain groups, and the designed ones for the groups left out."""
+    if not isinstance(data, dict):
+        raise ConfigError('gains', f'expected a mapping, got {type(data).__name__} {data!r}')
+    hints = typing.get_type_hints(Gains)
+    names = [f.name for f in dataclasses.fields(Gains)]
+    for name in data:
+        if name not in names:
+            raise ConfigError(f'gains.{name}', f'unknown key; allowed keys are {sorted(names)}')
+    if not _is_positive(settings.control_period) or not _is_positive(settings.duration) or \
+            not _is_positive(robot.m1) or not _is_positive(robot.b) or \
+            not _is_positive(robot.r):
+        designed = None     # validate() names the bad value; nothing to design from
+    else:
+        designed = Gains(**design.default_gains(settings.control_period, settings.duration,
+                                                leader, robot, weight))
+    groups = {}
+    for name in names:
+        if name in data:
+            groups[name] = _build(hints[name], data[name], f'gains.{name}')
+        else:
+            groups[name] = getattr(designed if designed is not None else _FALLBACK, name)
+    return Gains(**groups)
+
+
+def _is_positive(value: float) -> bool:
+    return math.isfinite(value) and value > 0
 
 
 def _adjacency(value: Any, n: int) -> np.ndarray:
@@ -325,20 +385,19 @@ def validate(s: Scenario) -> Scenario:
     _positive(st, 'scenario', ['duration', 'control_period', 'plant_substeps'])
     if st.control_period > st.duration:
         raise ConfigError('scenario.control_period', 'longer than the duration')
-    _positive(s.robot, 'robot', ['m1', 'm2', 'b', 'r'])
+    _positive(s.robot, 'robot', ['m1', 'm2', 'b', 'r', 'wheel_torque_max', 'wheel_speed_max'])
     _positive(s.robot, 'robot', ['d1', 'd2', 'c'], allow_zero=True)
     _validate_leader(s.leader)
     _positive(s.gains.estimator, 'gains.estimator')
-    if s.gains.estimator.alpha_min > 1.0:
-        raise ConfigError('gains.estimator.alpha_min', 'must be at most 1 (alpha(0) = 1)')
     _positive(s.gains.observer, 'gains.observer')
-    _positive(s.gains.kinematic, 'gains.kinematic', ['k1', 'k2', 'k3', 'A', 'B'])
+    _positive(s.gains.kinematic, 'gains.kinematic', ['k1', 'k2', 'k3', 'A', 'B', 'omega_max'])
     _positive(s.gains.kinematic, 'gains.kinematic', ['smc_eta_v', 'smc_eta_omega'],
               allow_zero=True)
     _positive(s.gains.dynamic, 'gains.dynamic')
     _choice(s.variant.estimator, ESTIMATORS, 'variant.estimator')
     _choice(s.variant.controller, CONTROLLERS, 'variant.controller')
     _choice(s.variant.observer, OBSERVERS, 'variant.observer')
+    _choice(s.variant.consensus, CONSENSUS, 'variant.consensus')
     _positive(s.variant, 'variant', ['comm_noise_std'], allow_zero=True)
     _validate_followers(s)
     _validate_graph(s)
@@ -368,6 +427,22 @@ def _validate_followers(s: Scenario) -> None:
         seen[f.id] = i
         if f.leader_link < 0:
             raise ConfigError(f'followers[{i}].leader_link', f'must be >= 0, got {f.leader_link}')
+        _choice(f.offset_frame, FRAMES, f'followers[{i}].offset_frame')
+    leader_frame = [i for i, f in enumerate(s.followers) if f.offset_frame == 'leader']
+    if leader_frame:
+        low, high = curvature_range(s.leader, s.scenario.duration)
+        for i in leader_frame:
+            dy = s.followers[i].offset[1]
+            # the slot's forward speed is v0 (1 + kappa dy): it must not stop or reverse
+            worst = 1.0 + min(low * dy, high * dy)
+            if worst < 0.2:
+                raise ConfigError(f'followers[{i}].offset',
+                                  f'in the leader frame, a lateral offset of {dy} m puts the '
+                                  f'slot near or beyond the centre of the leader\'s tightest '
+                                  f'turn (curvature {low:.3g} .. {high:.3g} 1/m; its speed '
+                                  f'falls to {worst:.2f} v0): keep |offset[1]| below '
+                                  f'{0.8 / max(abs(low), abs(high)):.3g} m or use the world '
+                                  f'frame')
 
 
 def _validate_graph(s: Scenario) -> None:
@@ -417,34 +492,11 @@ def _validate_estimator(s: Scenario) -> None:
     if g.kb2 < dw:
         raise ConfigError('gains.estimator.kb2', f'must be >= sup|domega0/dt| = {dw:.3g} '
                           f'(Theorem 1), got {g.kb2}')
-    period = s.scenario.control_period
-    slope = max(g.ka1 + g.kb1 / g.alpha_min, g.ka2 + g.kb2 / g.alpha_min)
-    if s.variant.estimator == 'proposed':
-        radius = consensus_radius(s.adjacency, s.leader_links, period * slope)
-        if radius >= 1.0:
-            raise ConfigError('gains.estimator.alpha_min',
-                              f'velocity consensus unstable when sampled at control_period '
-                              f'{period} s with neighbours one step old (spectral radius '
-                              f'{radius:.3g} >= 1 for slope k_a + k_b/alpha_min = {slope:.3g}); '
-                              f'raise alpha_min or lower k_a, k_b')
-    for name in ('kx', 'ky', 'ktheta'):
-        radius = consensus_radius(s.adjacency, s.leader_links, period * getattr(g, name))
-        if radius >= 1.0:
-            raise ConfigError(f'gains.estimator.{name}',
-                              f'position consensus unstable when sampled at control_period '
-                              f'{period} s (spectral radius {radius:.3g} >= 1)')
-
-
-def consensus_radius(adjacency: np.ndarray, leader_links: np.ndarray, gain_step: float
-                     ) -> float:
-    """Spectral radius of the sampled consensus with neighbours' values one step old.
-
-    x[k+1] = x[k] - g T ((D + diag a0) x[k] - A x[k-1]) for a gain g, ``gain_step`` = g T.
-    """
-    n = adjacency.shape[0]
-    own = np.eye(n) - gain_step * (np.diag(adjacency.sum(axis=1) + leader_links))
-    step = np.block([[own, gain_step * adjacency], [np.eye(n), np.zeros((n, n))]])
-    return float(np.abs(np.linalg.eigvals(step)).max())
+    refusal = design.check_estimator(g, s.adjacency, s.leader_links, s.scenario.control_period,
+                                     normalised=s.variant.consensus == 'normalised',
+                                     switching=s.variant.estimator == 'proposed')
+    if refusal is not None:
+        raise ConfigError(refusal.key, refusal.reason)
 
 
 def load_scenario(path: str | Path) -> Scenario:
