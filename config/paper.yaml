@@ -59,9 +59,15 @@ graph:
     - [1, 0, 1]
     - [1, 1, 0]
 
+# The printed k_a = 15, k_b = 5 (eq 4; Theorem 1 needs k_b >= 2.24 here) and k1..k5; the
+# rest decided in docs/paper-notes.md: normalised consensus (each follower averages what it
+# hears, the leader at least 90 % of it where heard), k_x = k_y = k_theta = 90 and
+# alpha_min = T k_b / (0.9 - T k_a) = 0.0667, so that every sampled update is a convex
+# combination (stable on any graph), the observer by bandwidth (poles near -12 and -4.4).
+# Leaving out any group gives the gains designed for the period (core/design.py).
 gains:
-  estimator: {ka1: 15.0, ka2: 15.0, kb1: 5.0, kb2: 5.0, kx: 20.0, ky: 20.0, ktheta: 20.0,
-              c: 1.0, alpha_min: 0.2}
+  estimator: {ka1: 15.0, ka2: 15.0, kb1: 5.0, kb2: 5.0, kx: 90.0, ky: 90.0, ktheta: 90.0,
+              c: 1.0, alpha_min: 0.0667}
   observer: {c1: 22.0, c2: 125.0, c3: 25.0, c4: 1700.0, c5: 1000.0}
   kinematic: {k1: 2.0, k2: 4.0, k3: 4.0, A: 2.0, B: 1.0, smc_eta_v: 0.5, smc_eta_omega: 0.5}
   dynamic: {k4: 5.0, k5: 5.0}
@@ -71,4 +77,4 @@ variant:
   controller: shunting
   observer: eso
   comm_noise_std: 0.0
-  consensus: paper        # eq 3 as printed (the sum over neighbours), with the printed gains
+  consensus: normalised   # 'paper': eq 3 as printed (the sum over neighbours)

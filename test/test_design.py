@@ -61,6 +61,7 @@ def test_designed_consensus_is_convex_on_every_graph(period):
     assert period * slope <= 1.0 + 1e-12
     assert period * max(gains.kx, gains.ky, gains.ktheta) <= 1.0 + 1e-12
     for name, adjacency, a0 in GRAPHS:
+        a0 = design.effective_leader_links(adjacency, a0, gains.leader_share)
         for gain in (slope, gains.kx):
             step = design.step_per_follower(adjacency, a0, period, gain, normalised=True)
             assert design.is_convex(adjacency, a0, step), name
@@ -71,9 +72,11 @@ def test_designed_consensus_has_spectral_radius_below_1_on_every_graph_at_100_hz
     gains = designed_estimator(PERIOD)
     slope = max(gains.ka1 + gains.kb1 / gains.alpha_min, gains.ka2 + gains.kb2 / gains.alpha_min)
     for name, adjacency, a0 in GRAPHS:
-        for gain in (slope, gains.kx):
-            step = design.step_per_follower(adjacency, a0, PERIOD, gain, normalised=True)
-            assert design.consensus_radius(adjacency, a0, step) < 1.0, name
+        for share in (0.0, gains.leader_share):
+            links = design.effective_leader_links(adjacency, a0, share)
+            for gain in (slope, gains.kx):
+                step = design.step_per_follower(adjacency, links, PERIOD, gain, normalised=True)
+                assert design.consensus_radius(adjacency, links, step) < 1.0, name
 
 
 def test_designed_gains_for_the_paper_consensus_are_stable_on_every_graph():
@@ -124,16 +127,24 @@ def test_every_designed_velocity_update_is_a_convex_combination(own, neighbours,
     lead[3] = lead[4] = leader
     gain = np.array(1.0 if linked else 0.0)
     w = np.array(weights[:d])
-    err = estimator.consensus_error(est, nbr, w, lead, gain, normalise=True)
+    err = estimator.consensus_error(est, nbr, w, lead, gain, normalise=True,
+                                    leader_share=gains.leader_share)
     new = estimator.estimator_step(est, estimator.estimator_rate(est, err, gains, t), PERIOD)
     heard = [own, *neighbours] + ([leader] if linked else [])
     for channel in (3, 4):
         assert min(heard) - 1e-12 <= new[channel] <= max(heard) + 1e-12
 
 
+#: config/paper.yaml's gains before the design (the printed k_a, k_b; k_x 20, alpha_min 0.2),
+#: with which the issue's larger teams were refused or did not converge.
+PRINTED = {'estimator': {'ka1': 15.0, 'ka2': 15.0, 'kb1': 5.0, 'kb2': 5.0, 'kx': 20.0,
+                         'ky': 20.0, 'ktheta': 20.0, 'c': 1.0, 'alpha_min': 0.2},
+           **{k: v for k, v in PAPER_DICT['gains'].items() if k != 'estimator'}}
+
+
 def paper_gains_on(data: dict, consensus: str = 'paper') -> dict:
     data = copy.deepcopy(data)
-    data['gains'] = copy.deepcopy(PAPER_DICT['gains'])
+    data['gains'] = copy.deepcopy(PRINTED)
     data['variant'] = {'consensus': consensus}
     return data
 
@@ -189,11 +200,12 @@ def test_explicit_gains_still_validated_under_normalised_consensus():
 def test_gains_may_be_left_out_group_by_group():
     data = copy.deepcopy(PAPER_DICT)
     del data['gains']['estimator']
-    scn = scenario_from_dict(data)
-    assert scn.gains.observer.c1 == PAPER_DICT['gains']['observer']['c1']
+    free = scenario_from_dict(data)
+    assert free.gains.observer.c1 == PAPER_DICT['gains']['observer']['c1']
     # the paper's consensus: the designed gains are divided by the largest weight, 3
-    free = scenario_from_dict({**data, 'variant': {'consensus': 'normalised'}})
-    assert scn.gains.estimator.ka1 == pytest.approx(free.gains.estimator.ka1 / 3.0)
+    summed = scenario_from_dict({**data, 'variant': {'consensus': 'paper'}})
+    assert summed.gains.estimator.ka1 == pytest.approx(free.gains.estimator.ka1 / 3.0)
+    assert summed.gains.estimator.alpha_min == pytest.approx(3.0 * free.gains.estimator.alpha_min)
     del data['gains']
     again = scenario_from_dict(data)
     assert scenario_from_dict(again.to_dict()).to_dict() == again.to_dict()
@@ -214,19 +226,23 @@ def slot_errors(scn, run) -> np.ndarray:
     return np.linalg.norm(run.truth[..., :2] - slots, axis=-1)
 
 
-@pytest.mark.parametrize('which', ['paper.yaml', 'designed'])
+@pytest.mark.parametrize('which', ['paper.yaml', 'designed', 'printed'])
 def test_the_paper_scenario_converges_with_its_gains_and_with_the_designed_ones(which):
-    """config/paper.yaml at least as well as before (0.028/0.040/0.038 m); designed < 5 cm."""
-    scn = load_scenario(PAPER) if which == 'paper.yaml' else designed_paper()
+    """At least as well as with the gains before the design (final 0.028/0.040/0.038 m)."""
+    if which == 'paper.yaml':
+        scn = load_scenario(PAPER)
+    elif which == 'designed':
+        scn = designed_paper()
+    else:
+        scn = scenario_from_dict(paper_gains_on(PAPER_DICT))
     run = engine.run(scn)
     err = slot_errors(scn, run)
     assert err[run.t >= 20.0].max() < 0.05
-    if which == 'paper.yaml':
-        assert np.all(err[-1] <= np.array([0.028, 0.040, 0.038]) + 5e-4)
+    assert np.all(err[-1] <= np.array([0.028, 0.040, 0.038]) + 5e-4)
 
 
 def test_sampled_stable_accepts_the_paper_triangle_but_not_a_faster_one():
-    scn = load_scenario(PAPER)
+    scn = scenario_from_dict(paper_gains_on(PAPER_DICT))
     g = scn.gains.estimator
     slope = g.ka1 + g.kb1 / g.alpha_min
     step = design.step_per_follower(scn.adjacency, scn.leader_links, PERIOD, slope, False)
@@ -240,7 +256,9 @@ def test_sampled_stable_accepts_the_paper_triangle_but_not_a_faster_one():
 def test_follower_gains_table_in_the_papers_form():
     scn = designed_paper()
     rows = design.follower_gains(scn.gains.estimator, scn.adjacency, scn.leader_links)
-    assert [r['weight'] for r in rows] == [3.0, 2.0, 2.0]
-    assert rows[0]['ka1'] == pytest.approx(scn.gains.estimator.ka1 / 3.0)
+    # follower 1 hears the leader: a_10 raised to 9 d_1 = 18, w_1 = 20
+    assert [r['weight'] for r in rows] == pytest.approx([20.0, 2.0, 2.0])
+    assert rows[0]['leader'] == pytest.approx(18.0)
+    assert rows[0]['ka1'] == pytest.approx(scn.gains.estimator.ka1 / 20.0)
     assert rows[1]['alpha_min'] == pytest.approx(2.0 * scn.gains.estimator.alpha_min)
     assert dataclasses.asdict(scn.gains.estimator)['kb1'] == rows[2]['kb1']

@@ -74,7 +74,7 @@ BAD = [
     ('gains.observer.c4', 1.0e6, 'gains.observer', 'not Hurwitz'),
     ('gains.observer.c1', 300.0, 'gains.observer', 'unstable when sampled'),
     ('gains.estimator.kb1', 1.0, 'gains.estimator.kb1', 'Theorem 1'),
-    ('gains.estimator.alpha_min', 0.05, 'gains.estimator.alpha_min', 'unstable when sampled'),
+    ('gains.estimator.alpha_min', 0.03, 'gains.estimator.alpha_min', 'unstable when sampled'),
     ('variant.controller', 'pid', 'variant.controller', 'must be one of'),
     ('leader.trajectory', 'spiral', 'leader.trajectory', 'must be one of'),
     ('leader.radius', 2.0, 'leader.radius', 'unknown key'),

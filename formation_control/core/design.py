@@ -3,7 +3,8 @@
 The default gains make the sampled distributed estimator stable *by construction* on any
 connected graph with a leader link (docs/paper-notes.md, "Gain design"). Each follower
 normalises its consensus error by the total weight w_i = sum_j a_ij + a_i0 it hears
-(``variant.consensus: normalised``), so that eq 4 becomes, per follower i,
+(``variant.consensus: normalised``; a follower that hears the leader first raises a_i0 to
+at least 9 d_i, ``leader_share`` 0.9), so that eq 4 becomes, per follower i,
 
     v_i[k+1] = v_i[k] - T (k_a + k_b tanh(e/alpha)/e) e,   e = v_i[k] - avg_i[k],
 
@@ -54,6 +55,7 @@ class Rules:
     c: float = 1.0                  # alpha(t) = max(exp(-c t), alpha_min)
     correction_speed: float = 2.0   # bound of eq 6's correction [m/s]
     correction_turn: float = 2.0    # bound of eq 6's heading correction [rad/s]
+    leader_share: float = 0.9       # a linked follower's least weight on the leader
     observer_bandwidth: float = 12.0   # along-track observer poles at -w (at most 0.12 / T)
 
 
@@ -82,7 +84,8 @@ def design_estimator(period: float, dv_max: float, dw_max: float, rules: Rules =
     return EstimatorGains(ka1=ka, ka2=ka, kb1=kb1, kb2=kb2, kx=kx, ky=kx, ktheta=kx,
                           c=rules.c, alpha_min=alpha_min,
                           max_position_correction=rules.correction_speed,
-                          max_heading_correction=rules.correction_turn)
+                          max_heading_correction=rules.correction_turn,
+                          leader_share=rules.leader_share)
 
 
 def design_observer(robot: RobotParams, period: float, rules: Rules = RULES) -> ObserverGains:
@@ -137,14 +140,18 @@ def follower_gains(estimator: EstimatorGains, adjacency: np.ndarray,
                    leader_links: np.ndarray, normalised: bool = True) -> list[dict[str, float]]:
     """Each follower's gains in the paper's un-normalised form (eq 4: k_a1i, k_b1i, alpha_i).
 
-    With normalised consensus follower i's are k_a/w_i, k_b and w_i alpha_min (and k_x/w_i):
-    what its degree and leader weight make of the scenario's gains.
+    With normalised consensus follower i's are k_a/w_i, k_b and w_i alpha_min (and k_x/w_i),
+    w_i = d_i + max(a_i0, 9 d_i) if it hears the leader (leader_share 0.9), else d_i: what
+    its degree and leader weight make of the scenario's gains; ``leader`` is that a_i0.
     """
-    total = adjacency.sum(axis=1) + leader_links
+    links = effective_leader_links(adjacency, leader_links, estimator.leader_share) \
+        if normalised else np.asarray(leader_links, dtype=float)
+    total = adjacency.sum(axis=1) + links
     out = []
-    for w in total:
+    for w, a0 in zip(total, links, strict=True):
         scale = float(w) if normalised else 1.0
-        out.append({'weight': float(w), 'ka1': estimator.ka1 / scale, 'ka2': estimator.ka2 / scale,
+        out.append({'weight': float(w), 'leader': float(a0),
+                    'ka1': estimator.ka1 / scale, 'ka2': estimator.ka2 / scale,
                     'kb1': estimator.kb1, 'kb2': estimator.kb2,
                     'alpha_min': estimator.alpha_min * scale, 'kx': estimator.kx / scale,
                     'ky': estimator.ky / scale, 'ktheta': estimator.ktheta / scale})
@@ -173,6 +180,15 @@ def consensus_radius(adjacency: np.ndarray, leader_links: np.ndarray, step: np.n
     """Spectral radius of ``consensus_matrix``; < 1 is stable."""
     return float(np.abs(np.linalg.eigvals(consensus_matrix(adjacency, leader_links, step)))
                  .max())
+
+
+def effective_leader_links(adjacency: np.ndarray, leader_links: np.ndarray,
+                           leader_share: float) -> np.ndarray:
+    """a_i0 as the normalised consensus weighs it: max(a_i0, d_i share / (1 - share))."""
+    if leader_share <= 0:
+        return np.asarray(leader_links, dtype=float)
+    boost = leader_share / (1.0 - leader_share) * adjacency.sum(axis=1)
+    return np.where(leader_links > 0, np.maximum(leader_links, boost), 0.0)
 
 
 def step_per_follower(adjacency: np.ndarray, leader_links: np.ndarray, period: float,
@@ -234,6 +250,8 @@ def check_estimator(gains: EstimatorGains, adjacency: np.ndarray, leader_links: 
     """
     consensus = 'normalised' if normalised else 'paper'
     designed = 'or leave gains.estimator out for gains designed for this graph and period'
+    if normalised:
+        leader_links = effective_leader_links(adjacency, leader_links, gains.leader_share)
     channels = ((gains.ka1, gains.kb1), (gains.ka2, gains.kb2))
     slopes = [ka + kb / gains.alpha_min if switching else ka for ka, kb in channels]
     slope = max(slopes)

@@ -21,7 +21,10 @@ Two choices of ours (docs/paper-notes.md, "Eqs 3-6"):
   estimate minus the weighted average of what it heard. That is eq 4 with the per-follower
   gains k_a/w_i, k_b and boundary layer w_i alpha; with T (k_a + k_b/alpha_min) <= 1 and
   T k_x <= 1 every sampled update is a convex combination of the follower's estimate, its
-  neighbours' and the leader's, on any graph. ``paper`` is eq 3 as printed (the sum).
+  neighbours' and the leader's, on any graph. A follower that hears the leader gives it
+  at least ``leader_share`` (0.9) of that average: the leader's state is exact, and a
+  single link into a dense group is otherwise diluted by the group's degree (a complete
+  graph of 30 with one link lagged the leader by metres). ``paper`` is eq 3 as printed.
 - the consensus correction of eq 6 is bounded: k e is replaced by u tanh(|k e|/u) k e/|k e|
   (u = ``max_position_correction`` [m/s], ``max_heading_correction`` [rad/s] for the
   heading), linear near consensus, so that an estimate moves at most at |v_hat| + u.
@@ -54,6 +57,7 @@ class EstimatorGains:
     alpha_min: float = 0.1    # floor of alpha(t)
     max_position_correction: float = 2.0    # bound of the eq 6 correction of x, y [m/s]
     max_heading_correction: float = 2.0     # bound of the eq 6 correction of theta [rad/s]
+    leader_share: float = 0.9   # normalised consensus: the leader's least share at a linked i
 
 
 def alpha(gains: EstimatorGains, t: float) -> float:
@@ -62,26 +66,32 @@ def alpha(gains: EstimatorGains, t: float) -> float:
 
 
 def consensus_error(own: np.ndarray, neighbours: np.ndarray, weights: np.ndarray,
-                    leader: np.ndarray, leader_gain: np.ndarray, normalise: bool = False
-                    ) -> np.ndarray:
+                    leader: np.ndarray, leader_gain: np.ndarray, normalise: bool = False,
+                    leader_share: float = 0.0) -> np.ndarray:
     """Consensus errors of eqs 3 and 5 for every component.
 
     own (..., 5); neighbours (..., D, 5) the estimates heard from up to D neighbours;
     weights (..., D) their a_ij (0 pads absent neighbours); leader (..., 5) the leader
     state where heard (any finite value where leader_gain is 0); leader_gain (...,) a_i0.
-    ``normalise`` divides by the total weight heard, w_i = sum_j a_ij + a_i0 (0 where
-    nothing was heard).
+    ``normalise``: divide by the total weight heard (0 where nothing was heard), after
+    raising a heard leader's weight to at least ``leader_share`` of that total, i.e. to
+    max(a_i0, d_i share / (1 - share)) with d_i the neighbours' weight heard.
     """
     diff = own[..., None, :] - neighbours
     diff[..., 2] = wrap(diff[..., 2])
     err = np.einsum('...d,...dc->...c', weights, diff)
     to_leader = own - leader
     to_leader[..., 2] = wrap(to_leader[..., 2])
-    err = err + leader_gain[..., None] * np.where(leader_gain[..., None] > 0, to_leader, 0.0)
+    heard = leader_gain > 0
     if normalise:
-        total = weights.sum(axis=-1) + leader_gain
-        err = err / np.where(total > 0, total, 1.0)[..., None]
-    return err
+        degree = weights.sum(axis=-1)
+        if leader_share > 0:
+            boost = leader_share / (1.0 - leader_share) * degree
+            leader_gain = np.where(heard, np.maximum(leader_gain, boost), 0.0)
+        total = degree + leader_gain
+        err = err + leader_gain[..., None] * np.where(heard[..., None], to_leader, 0.0)
+        return err / np.where(total > 0, total, 1.0)[..., None]
+    return err + leader_gain[..., None] * np.where(heard[..., None], to_leader, 0.0)
 
 
 def bounded_correction(correction: np.ndarray, bound: float) -> np.ndarray:

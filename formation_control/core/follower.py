@@ -121,7 +121,8 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
     heard = estimator.predict_estimate(neighbours, period if neighbour_age is None
                                        else neighbour_age)
     error = estimator.consensus_error(own, heard, weights, leader, leader_gain,
-                                      normalise=variant.consensus == 'normalised')
+                                      normalise=variant.consensus == 'normalised',
+                                      leader_share=g.estimator.leader_share)
     leader_rate = estimator.estimator_rate(own, error, g.estimator, t, variant.estimator)
 
     # 3. kinematic controller

@@ -197,7 +197,8 @@ OPTIONAL: dict[type, set[str]] = {
     DisturbanceParams: {'delta1', 'delta2'},
     Sinusoid: {'bias', 'amplitude', 'frequency', 'phase'},
     KinematicGains: {'smc_eta_v', 'smc_eta_omega', 'omega_max'},
-    EstimatorGains: {'alpha_min', 'max_position_correction', 'max_heading_correction'},
+    EstimatorGains: {'alpha_min', 'max_position_correction', 'max_heading_correction',
+                     'leader_share'},
     Variant: {'estimator', 'controller', 'observer', 'comm_noise_std', 'consensus'},
 }
 
@@ -388,7 +389,11 @@ def validate(s: Scenario) -> Scenario:
     _positive(s.robot, 'robot', ['m1', 'm2', 'b', 'r', 'wheel_torque_max', 'wheel_speed_max'])
     _positive(s.robot, 'robot', ['d1', 'd2', 'c'], allow_zero=True)
     _validate_leader(s.leader)
-    _positive(s.gains.estimator, 'gains.estimator')
+    _positive(s.gains.estimator, 'gains.estimator',
+              [f.name for f in dataclasses.fields(EstimatorGains) if f.name != 'leader_share'])
+    if not 0.0 <= s.gains.estimator.leader_share < 1.0:
+        raise ConfigError('gains.estimator.leader_share',
+                          f'must be in [0, 1), got {s.gains.estimator.leader_share}')
     _positive(s.gains.observer, 'gains.observer')
     _positive(s.gains.kinematic, 'gains.kinematic', ['k1', 'k2', 'k3', 'A', 'B', 'omega_max'])
     _positive(s.gains.kinematic, 'gains.kinematic', ['smc_eta_v', 'smc_eta_omega'],
