@@ -6,6 +6,8 @@ from setuptools import find_packages, setup
 
 PACKAGE_NAME = 'formation_control'
 
+# formation_control.ros.names.NODE_EXECUTABLES (a build script does not import the package it
+# builds; test/test_packaging.py checks that the two lists are the same)
 NODE_EXECUTABLES = ('leader_node', 'follower_node', 'plant_node', 'recorder_node', 'markers_node')
 
 
@@ -30,6 +32,7 @@ setup(
     license='Apache-2.0',
     python_requires='>=3.11',
     packages=find_packages(exclude=['test', 'test.*']),
+    package_data={PACKAGE_NAME: ['py.typed']},
     data_files=_data_files(),
     install_requires=['numpy', 'scipy', 'pyyaml', 'rosbags', 'matplotlib'],
     zip_safe=True,

@@ -4,7 +4,7 @@ For every pair (drop probability, delay) of a grid, runs the paper scenario as R
 processes in lockstep (``formation-control run --faults FILE --record DIR``) with that
 drop and delay on every follower-to-follower link (the leader link untouched), and reads
 the metrics of the recorded bag. The fault model is the nodes' own
-(:mod:`formation_control.faults`, applied on the receiving side of each follower's
+(:mod:`formation_control.core.faults`, applied on the receiving side of each follower's
 estimate subscriptions), so what is measured is what a DDS run does; lockstep makes each
 run deterministic (one seed per run, the same for every cell).
 
@@ -45,7 +45,7 @@ def run_cell(drop: float, delay: int, duration: float, seed: int, work: Path,
     env.setdefault('ROS_LOG_DIR', str(work / 'ros_log'))
     started = time.perf_counter()
     proc = subprocess.run(
-        [sys.executable, '-m', 'formation_control.orchestrator', '--config', str(PAPER),
+        [sys.executable, '-m', 'formation_control.tools.run.orchestrator', '--config', str(PAPER),
          '--duration', str(duration), '--record', str(record), '--no-figures',
          '--faults', str(faults), '--domain-id', str(domain_id)],
         env=env, capture_output=True, text=True, timeout=600)
@@ -137,7 +137,7 @@ seed: {args.seed}
 default: {{drop: P, delay_steps: D}}
 ```
 
-A step is {period_ms:g} ms, so 10 steps are 0.1 s. Semantics (`formation_control/faults.py`):
+A step is {period_ms:g} ms, so 10 steps are 0.1 s. Semantics (`formation_control/core/faults.py`):
 the estimate a neighbour published at step m is usable from step m + 1 + delay unless it
 is dropped; at each step a follower uses, of each neighbour, the newest usable estimate
 (carried forward by its age with the leader model it holds), or leaves the neighbour out

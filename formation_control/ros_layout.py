@@ -27,16 +27,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-PACKAGE_NAME = 'formation_control'
+from formation_control.ros.names import NODE_EXECUTABLES
 
-#: Executables that ``ros2 run formation_control <name>`` must find.
-NODE_EXECUTABLES: tuple[str, ...] = (
-    'leader_node',
-    'follower_node',
-    'plant_node',
-    'recorder_node',
-    'markers_node',
-)
+PACKAGE_NAME = 'formation_control'
+__all__ = ['CONFIG_PATTERNS', 'NODE_EXECUTABLES', 'install_layout', 'main']
 
 #: Glob patterns (relative to the source tree) of files installed to share/<pkg>/config.
 CONFIG_PATTERNS: tuple[str, ...] = ('config/*.yaml', 'config/*.rviz', 'config/*.xml')

@@ -12,7 +12,6 @@ process never share a domain; the pid spreads concurrent pytest processes.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import itertools
 import os
@@ -72,7 +71,7 @@ class Processes:
         self.tmp, self.domain_id = tmp, domain_id
         self.env = ros_env(tmp, domain_id)
         self.procs: list[subprocess.Popen] = []
-        self.orchestrated: list[Any] = []        # orchestrator.NodeProcess
+        self.orchestrated: list[Any] = []        # supervisor.NodeProcess
 
     def __enter__(self) -> Processes:
         """Return self."""
@@ -104,16 +103,11 @@ class Processes:
         the leader out (something else stands in for it), ``wait_for_recorder`` makes the
         plant wait for a node named ``recorder`` subscribed to every topic of the run.
         """
-        from formation_control import orchestrator
+        from formation_control.tools.run import orchestrator, supervisor
+        from formation_control.tools.run.options import RunOptions, prepare
 
-        parser = argparse.ArgumentParser()
-        orchestrator.add_run_arguments(parser)
-        argv = ['--config', str(config), '--mode', mode, '--domain-id', str(self.domain_id)]
-        if duration is not None:
-            argv += ['--duration', str(duration)]
-        args = parser.parse_args(argv)
-        scn = orchestrator.load_run_scenario(args)
-        params = orchestrator.node_parameters(args, scn, None)
+        scn, params = prepare(RunOptions(config=config, mode=mode, duration=duration,
+                                         domain_id=self.domain_id))
         params['/plant']['ros__parameters']['wait_for_recorder'] = wait_for_recorder
         log_dir = self.tmp / f'nodes_{self.domain_id}'
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -124,15 +118,15 @@ class Processes:
             procs = [p for p in procs if p.name != 'leader']
         env = orchestrator.run_environment(self.domain_id, False, self.tmp / 'ros_log')
         self.orchestrated.extend(procs)
-        orchestrator.start(procs, env)
+        supervisor.start(procs, env)
         return {p.name: p for p in procs}
 
     def stop_nodes(self, names: Sequence[str] | None = None) -> None:
         """Stop started nodes (all, or those named) the orchestrator's way."""
-        from formation_control import orchestrator
+        from formation_control.tools.run import supervisor
 
         chosen = [p for p in self.orchestrated if names is None or p.name in names]
-        orchestrator.stop(chosen)
+        supervisor.stop(chosen)
 
     def reap_all(self) -> None:
         """Stop the orchestrated nodes, then every other process, and close their logs."""

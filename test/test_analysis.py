@@ -18,8 +18,8 @@ from formation_control.analysis import (
     settling_time,
     summary_text,
     tracking_errors,
-    wrap_angle,
 )
+from formation_control.core.angles import wrap
 from formation_control.core.recording import RunArrays
 
 DT = 0.01
@@ -109,7 +109,7 @@ def test_tracking_errors_body_frame() -> None:
     np.testing.assert_allclose(e_th[5:, 0], 3.0 - heading, atol=1e-12)
     np.testing.assert_allclose(e_th[:5, 0], 6.0 - 2 * np.pi, atol=1e-12)
     np.testing.assert_allclose(e_d[:5, 0], 0.0, atol=1e-12)
-    assert wrap_angle(np.pi) == pytest.approx(-np.pi)
+    assert wrap(np.pi) == pytest.approx(-np.pi)
 
 
 def test_command_consensus_disturbance_metrics() -> None:

@@ -8,23 +8,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
+from rosbags.interfaces import QosTime as T
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from formation_control import bag
-from formation_control.bag import (
-    BagWriter,
-    quaternion_to_yaw,
-    read_run,
-    write_run,
-    yaw_to_quaternion,
-)
+from formation_control.bag import BagWriter, read_run, write_run
 from formation_control.core.recording import RunArrays
+from formation_control.ros import codec
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 PERIOD = 0.01
 ARRAY_FIELDS = ('leader', 'truth', 'pose', 'leader_estimate', 'state_estimate',
-                'disturbance_estimate', 'disturbance', 'cmd', 'effort')
+                'disturbance_estimate', 'disturbance', 'cmd', 'effort', 'info_age')
 #: Columns holding a heading (they travel as quaternions, so compare to ~1e-15).
 THETA_COLUMN = {'leader': 2, 'truth': 2, 'pose': 2, 'leader_estimate': 2, 'state_estimate': 2}
 
@@ -60,9 +57,11 @@ def make_run(steps: int = 500, ids: tuple[int, ...] = (1, 3, 2)) -> RunArrays:
         run.disturbance_estimate[:, j] = run.disturbance[:, j] * (1 - np.exp(-3 * t))[:, None]
         run.cmd[:, j] = np.stack([np.tanh(t - j), 0.2 * np.sin(5 * t)], axis=1)
         run.effort[:, j] = np.stack([np.cos(t), -np.sin(t) * 1e-7], axis=1)
+        run.info_age[:, j] = 0.01 * (j + 1) * (np.arange(steps) % 7)   # 0 at times
     # holes: a whole sample missing, and a partly-NaN sample (which must still roundtrip)
     run.cmd[10, 1] = np.nan
     run.leader_estimate[20:25, 2] = np.nan
+    run.info_age[20:25, 2] = np.nan          # it travels with the leader estimate
     run.leader[30] = np.nan
     run.effort[40, 0, 1] = np.nan
     run.wall_s = 0.123456789
@@ -92,28 +91,6 @@ def assert_runs_equal(a: RunArrays, b: RunArrays) -> None:
 def run() -> RunArrays:
     """Return the synthetic run shared by the tests (do not modify)."""
     return make_run()
-
-
-def test_yaw_quaternion_roundtrip() -> None:
-    """Yaw -> quaternion -> yaw is the identity on (-pi, pi] to 1e-15."""
-    theta = np.concatenate([np.linspace(-np.pi, np.pi, 10001), [0.0, np.pi, -np.pi, 1e-300]])
-    z, w = yaw_to_quaternion(theta)
-    np.testing.assert_allclose(z * z + w * w, 1.0, rtol=0, atol=1e-15)
-    back = quaternion_to_yaw(np.zeros_like(z), np.zeros_like(z), z, w)
-    np.testing.assert_allclose(back, theta, rtol=0, atol=1e-15)
-    assert quaternion_to_yaw(0.0, 0.0, *yaw_to_quaternion(0.3)) == pytest.approx(0.3, abs=1e-16)
-    # out of range headings come back wrapped
-    assert quaternion_to_yaw(0.0, 0.0, *yaw_to_quaternion(2 * np.pi + 0.5)) == pytest.approx(0.5)
-
-
-def test_quaternion_to_yaw_matches_scipy_for_general_rotations() -> None:
-    """The yaw of a general 3-D rotation agrees with scipy."""
-    rot = pytest.importorskip('scipy.spatial.transform').Rotation
-    rng = np.random.default_rng(3)
-    quats = rot.random(200, random_state=rng).as_quat()  # x, y, z, w
-    yaw = quaternion_to_yaw(quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3])
-    expected = rot.from_quat(quats).as_euler('ZYX')[:, 0]
-    np.testing.assert_allclose(yaw, expected, atol=1e-12)
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
@@ -293,14 +270,14 @@ def test_write_run_partial_bag_is_readable_after_error(tmp_path: Path,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     """A write_run failing part way leaves the steps written so far readable."""
     run = make_run(steps=50)
-    original = bag._TwistStamped
+    original = codec.TwistEncoder.encode
 
-    def failing(header: object, twist: object) -> object:
-        if header.stamp.nanosec >= 300_000_000:
+    def failing(self: codec.TwistEncoder, t_ns: int, cmd: object) -> bytes:
+        if t_ns >= 300_000_000:
             raise RuntimeError('simulated failure at step 30')
-        return original(header, twist)
+        return original(self, t_ns, cmd)
 
-    monkeypatch.setattr(bag, '_TwistStamped', failing)
+    monkeypatch.setattr(codec.TwistEncoder, 'encode', failing)
     with pytest.raises(RuntimeError, match='step 30'):
         write_run(tmp_path / 'bag', run)
     back = read_run(tmp_path / 'bag')
@@ -327,8 +304,8 @@ def test_writer_errors(tmp_path: Path) -> None:
             out.add_topic('/b', 'foo_msgs/msg/Bar')
         with pytest.raises(ValueError, match="topic '/a' was added with type"):
             out.add_topic('/a', 'std_msgs/msg/Header')
-        with pytest.raises(ValueError, match='invalid qos_profiles'):
-            out.add_topic('/c', 'std_msgs/msg/String', qos_profiles='- {depth: 1}')
+        with pytest.raises(ValueError, match='invalid qos'):
+            out.add_topic('/c', 'std_msgs/msg/String', qos=[{'depth': 1}])
         out.write(handle, 5, TS.types['std_msgs/msg/String']('x'))
         assert out.message_count == 1
     with pytest.raises(RuntimeError, match='closed'):
@@ -338,14 +315,12 @@ def test_writer_errors(tmp_path: Path) -> None:
 
 
 def test_qos_profiles_are_stored(tmp_path: Path) -> None:
-    """Offered QoS profiles given as rosbag2 YAML are stored with the topic."""
-    qos = ('- history: keep_last\n  depth: 10\n  reliability: reliable\n'
-           '  durability: transient_local\n  deadline: {sec: 0, nsec: 0}\n'
-           '  lifespan: {sec: 0, nsec: 0}\n  liveliness: automatic\n'
-           '  liveliness_lease_duration: {sec: 0, nsec: 0}\n'
-           '  avoid_ros_namespace_conventions: false\n')
+    """Offered QoS profiles (typed rosbags values) are stored with the topic."""
+    zero = T(0, 0)
+    qos = [Qos(QosHistory.KEEP_LAST, 10, QosReliability.RELIABLE,
+               QosDurability.TRANSIENT_LOCAL, zero, zero, QosLiveliness.AUTOMATIC, zero, False)]
     with BagWriter(tmp_path / 'q') as out:
-        out.add_topic('/formation/scenario', 'std_msgs/msg/String', qos_profiles=qos)
+        out.add_topic('/formation/scenario', 'std_msgs/msg/String', qos=qos)
     with Reader(tmp_path / 'q') as reader:
         (conn,) = reader.connections
         (profile,) = conn.ext.offered_qos_profiles

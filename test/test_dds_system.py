@@ -80,11 +80,12 @@ def ros_env(tmp: Path, domain_id: int | None = None) -> dict[str, str]:
 def orchestrator(tmp: Path, config: Path, *options: str, domain_id: int | None = None,
                  env: dict[str, str] | None = None, name: str = 'orchestrator'
                  ) -> Iterator[subprocess.Popen]:
-    """Start ``python -m formation_control.orchestrator``; always reap it."""
+    """Start ``python -m formation_control.tools.run.orchestrator``; always reap it."""
     domain_id = next_domain_id() if domain_id is None else domain_id
     out = open(tmp / f'{name}_{domain_id}.log', 'w+')   # noqa: SIM115 (closed below)
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'formation_control.orchestrator', '--config', str(config),
+        [sys.executable, '-m', 'formation_control.tools.run.orchestrator', '--config',
+         str(config),
          '--domain-id', str(domain_id), *options],
         stdout=out, stderr=subprocess.STDOUT, env={**ros_env(tmp), **(env or {})}, text=True)
     proc.log_path = out.name
@@ -160,7 +161,8 @@ def path4_engine(path4: tuple[Path, Scenario]) -> RunArrays:
 def test_lockstep_run_equals_engine(path4_separate: RunArrays, path4_engine: RunArrays) -> None:
     assert truth_difference(path4_separate, path4_engine) < TOLERANCE
     # what the followers published is the engine's too (no sample lost, none extra)
-    for name in ('leader_estimate', 'effort', 'cmd', 'disturbance_estimate', 'pose'):
+    for name in ('leader_estimate', 'effort', 'cmd', 'disturbance_estimate', 'pose',
+                 'info_age'):
         got, want = getattr(path4_separate, name), getattr(path4_engine, name)
         assert not np.isnan(got).any(), name
         diff = got - want

@@ -32,6 +32,7 @@ from formation_control.core import engine
 from formation_control.core.angles import wrap
 from formation_control.core.params import Scenario, load_scenario
 from formation_control.core.recording import RunArrays
+from formation_control.ros.names import STRING
 
 pytestmark = pytest.mark.dds
 
@@ -254,7 +255,7 @@ def test_replay_clock_drives_a_sim_time_leader(module_tmp: Path, near: tuple[Pat
         """Return the serialised /leader/state messages of a bag by header stamp."""
         with Reader(path) as reader:
             conns = [c for c in reader.connections if c.topic == '/leader/state']
-            return {bag._stamp_ns(bag.TYPESTORE.deserialize_cdr(data, c.msgtype).header.stamp):
+            return {bag.stamp_ns(bag.TYPESTORE.deserialize_cdr(data, c.msgtype).header.stamp):
                     bytes(data) for c, _, data in reader.messages(connections=conns)}
 
     # the leader stepped on the ticks of the replayed clock, to the end, with the original
@@ -410,10 +411,10 @@ def test_replay_loops_until_sigterm(module_tmp: Path) -> None:
 
     source = module_tmp / 'five_strings'
     with bag.BagWriter(source) as writer:
-        writer.add_topic('/chatter', bag.STRING)
+        writer.add_topic('/chatter', STRING)
         for k in range(5):
             writer.write('/chatter', 1_000 + k * 50_000_000,
-                         bag.TYPESTORE.types[bag.STRING](f'hello {k}'))
+                         bag.TYPESTORE.types[STRING](f'hello {k}'))
     domain_id = next_domain_id()
     received: list[str] = []
     with Processes(module_tmp, domain_id) as procs, graph_probe(domain_id) as node:

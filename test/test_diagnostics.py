@@ -33,7 +33,8 @@ from test_faults_dds import (
 )
 
 from formation_control.core.follower import Follower
-from formation_control.nodes import common
+from formation_control.ros import codec
+from formation_control.ros.names import period_ns
 
 pytestmark = pytest.mark.dds
 
@@ -195,13 +196,14 @@ class InProcess:
 def _pose_bytes(k: int) -> bytes:
     """Pose k of follower 2 (moving along x), as the plant would send it."""
     x, y, theta = SCN.follower(2).initial_pose
-    return common.PoseEncoder().encode(k * common.period_ns_of(SCN), x + 0.01 * k, y,
+    return codec.PoseEncoder().encode(k * period_ns(SCN.scenario.control_period), x + 0.01 * k, y,
                                        math.sin(theta / 2), math.cos(theta / 2))
 
 
 def _estimate_bytes(k: int, state: list[float]) -> bytes:
     """Encode a neighbour's leader estimate of step k."""
-    return common.OdometryEncoder('leader').encode(k * common.period_ns_of(SCN), state)
+    return codec.OdometryEncoder('leader').encode(k * period_ns(SCN.scenario.control_period),
+                                                  state)
 
 
 def _ready(ends: InProcess) -> Any:
@@ -246,9 +248,9 @@ def test_gains_are_set_while_running_and_bad_values_refused() -> None:
             node.on_neighbour(j, _estimate_bytes(0, value))
         node.on_pose(_pose_bytes(1))
         assert len(outputs) == 2
-        heard = {j: common.decode_odometry(_estimate_bytes(0, v))[1]
+        heard = {j: codec.decode_odometry(_estimate_bytes(0, v))[1]
                  for j, v in estimates.items()}
-        poses = [common.decode_pose(_pose_bytes(k))[1] for k in range(2)]
+        poses = [codec.decode_pose(_pose_bytes(k))[1] for k in range(2)]
         for scenario, same in ((follower.scenario, True), (SCN, False)):
             ref = Follower(SCN, 2)
             ref.step(0, poses[0], None, {})

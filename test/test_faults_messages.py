@@ -1,12 +1,13 @@
 """Bad messages and the network fault model, without DDS traffic.
 
-- ``common.check_input`` names the cause of every kind of bad message;
+- ``core.inputs.check_input`` names the cause of every kind of bad message;
 - a hypothesis test throws random field values (NaN, inf, huge, random stamps, wrong frame
   ids, random bytes) at a follower node's message callbacks, encoded with the nodes' own
   codec, and checks that its core ``Follower.step`` only ever sees finite, in-order inputs
-  (lockstep and realtime), while the valid messages among them still make it step;
-- ``formation_control.faults``: reproducible fates, drop rate, delay, partitions, and the
-  fault file's validation (one ConfigError naming the key).
+  (lockstep and realtime); a fixed sequence of valid messages with bad ones among them
+  makes it step through every step;
+- ``core.faults`` and ``core.inbox.Link``: reproducible fates, drop rate, delay,
+  partitions, and the fault file's validation (one ConfigError naming the key).
 
 The nodes are created in this process, each in its own rclpy context on its own domain
 (localhost only), and never spun: the test calls their callbacks itself.
@@ -26,14 +27,18 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from formation_control import faults
-from formation_control.core.params import ConfigError, load_scenario
-from formation_control.nodes import common
+from formation_control.core import faults, inputs
+from formation_control.core.config import ConfigError
+from formation_control.core.inbox import Link
+from formation_control.core.inputs import MAX_ABS_VALUE
+from formation_control.core.params import load_scenario
+from formation_control.ros import codec
+from formation_control.ros.names import NS_PER_S, period_ns
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / 'config' / 'paper.yaml'
 SCN = load_scenario(PAPER)
-PERIOD_NS = common.period_ns_of(SCN)
+PERIOD_NS = period_ns(SCN.scenario.control_period)
 
 
 # -- check_input --------------------------------------------------------------------------
@@ -41,12 +46,14 @@ PERIOD_NS = common.period_ns_of(SCN)
 def _odometry(t_ns: int, state: list[float], frame: str = 'world', child: str = 'leader',
               info: float = 0.0) -> bytes:
     with np.errstate(invalid='ignore'):          # a non-finite yaw is the point, at times
-        return common.OdometryEncoder(child, frame_id=frame).encode(t_ns, state, info)
+        return codec.OdometryEncoder(child, frame_id=frame).encode(t_ns, state, info)
 
 
 def _check(data: bytes, newest: int = -1, reference: int = 0) -> Any:
-    return common.check_input(common.decode_odometry_input(data), PERIOD_NS, 'leader',
-                              newest, reference, 100)
+    verdict = inputs.check_input(codec.decode_odometry_input(data, PERIOD_NS), newest=newest,
+                                 reference=reference, future_steps=100, frame='world',
+                                 child='leader')
+    return verdict.cause if isinstance(verdict, inputs.Dropped) else verdict
 
 
 GOOD = [1.0, 2.0, 0.5, 1.0, 0.1]
@@ -118,12 +125,12 @@ class StepSpy:
                  ) -> Any:
         assert not self.steps or k > self.steps[-1], (k, self.steps[-5:])
         assert k >= 0
-        assert np.isfinite(pose).all() and np.abs(pose).max() <= common.MAX_ABS_VALUE
+        assert np.isfinite(pose).all() and np.abs(pose).max() <= MAX_ABS_VALUE
         if leader is not None:
-            assert np.isfinite(leader).all() and np.abs(leader).max() <= common.MAX_ABS_VALUE
+            assert np.isfinite(leader).all() and np.abs(leader).max() <= MAX_ABS_VALUE
         for j, value in estimates.items():
             assert j in self.follower.neighbours
-            assert np.isfinite(value).all() and np.abs(value).max() <= common.MAX_ABS_VALUE
+            assert np.isfinite(value).all() and np.abs(value).max() <= MAX_ABS_VALUE
         for age in (neighbour_ages or {}).values():
             assert math.isfinite(age) and age > 0
         self.steps.append(k)
@@ -134,8 +141,8 @@ FRAMES = ['world', 'world', 'world', 'map', 'robot_7', '']
 CHILDREN = ['leader', 'leader', 'leader', 'robot_1', 'robot_9', '']
 BAD_FLOATS = st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300, 1e7, 0.0, 1.0])
 STAMPS = st.one_of(st.integers(-5, 80).map(lambda k: k * PERIOD_NS),
-                   st.integers(-2**31 * common.NS_PER_S, (2**31 - 1) * common.NS_PER_S),
-                   st.sampled_from([0, 10**18, -1, 2**31 * common.NS_PER_S - 1]))
+                   st.integers(-2**31 * NS_PER_S, (2**31 - 1) * NS_PER_S),
+                   st.sampled_from([0, 10**18, -1, 2**31 * NS_PER_S - 1]))
 
 
 @st.composite
@@ -150,7 +157,7 @@ def bad_message(draw: st.DrawFn) -> tuple[str, bytes]:
     values = draw(st.lists(st.one_of(BAD_FLOATS, st.floats(allow_nan=True, allow_infinity=True)),
                            min_size=5, max_size=5))
     if kind == 'pose':       # (x, y, qz, qw) as the plant sends them
-        return kind, common.PoseEncoder(frame).encode(t_ns, *values[:4])
+        return kind, codec.PoseEncoder(frame).encode(t_ns, *values[:4])
     child = draw(st.sampled_from(CHILDREN))
     info = draw(st.one_of(st.just(0.0), BAD_FLOATS))
     return kind, _odometry(t_ns, values, frame, child, info)
@@ -160,7 +167,7 @@ def good_messages(k: int) -> list[tuple[str, bytes]]:
     """Every input of robot 1 for step k, valid."""
     t_ns = k * PERIOD_NS
     theta = 0.01 * k
-    pose = common.PoseEncoder().encode(t_ns, -3.0 + 0.01 * k, 4.0, math.sin(theta / 2),
+    pose = codec.PoseEncoder().encode(t_ns, -3.0 + 0.01 * k, 4.0, math.sin(theta / 2),
                                        math.cos(theta / 2))
     state = [1.0 + 0.01 * k, 4.0, theta, 1.0, 0.0]
     return [('pose', pose), ('leader', _odometry(t_ns, state)),
@@ -197,9 +204,6 @@ def deliver(node: Any, sequence: list[tuple[str, bytes]]) -> None:
             node.on_neighbour(int(kind.rsplit('_', 1)[1]), data)
 
 
-_progress: dict[str, list[int]] = {'lockstep': [], 'realtime': []}
-
-
 @pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
 def test_random_messages_never_reach_the_math(rclpy_context: Any, mode: str) -> None:
     @settings(max_examples=40, deadline=None,
@@ -208,15 +212,40 @@ def test_random_messages_never_reach_the_math(rclpy_context: Any, mode: str) -> 
     def run(sequence: list[tuple[str, bytes]]) -> None:
         node = make_follower(rclpy_context, 1, mode)
         try:
-            spy = StepSpy(node.follower)
+            StepSpy(node.follower)          # it asserts on every step the math is given
             deliver(node, sequence)
-            _progress[mode].append(len(spy.steps))
         finally:
             node.destroy_node()
 
     run()
-    # the valid messages among the bad ones made the follower step, in most sequences
-    assert sum(n > 0 for n in _progress[mode]) >= len(_progress[mode]) // 2
+
+
+#: One bad message of each kind, for every input of robot 1 (none of them valid).
+BAD_MESSAGES = [
+    ('pose', b'\x00\x01\x00\x00\x07'),
+    ('pose', codec.PoseEncoder('map').encode(0, 0.0, 0.0, 0.0, 1.0)),
+    ('leader', _odometry(PERIOD_NS, [math.nan, 0, 0, 0, 0])),
+    ('leader', _odometry(PERIOD_NS, [1e300, 0, 0, 0, 0])),
+    ('neighbour_2', _odometry(PERIOD_NS, GOOD, child='robot_7')),
+    ('neighbour_3', _odometry(PERIOD_NS, GOOD, info=math.inf)),
+    ('neighbour_3', _odometry(-PERIOD_NS, GOOD)),
+    ('neighbour_2', _odometry(10**6 * PERIOD_NS, GOOD)),
+]
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_valid_messages_among_bad_ones_make_the_follower_step(rclpy_context: Any,
+                                                              mode: str) -> None:
+    node = make_follower(rclpy_context, 1, mode)
+    try:
+        spy = StepSpy(node.follower)
+        for k in range(10):
+            deliver(node, BAD_MESSAGES)
+            deliver(node, good_messages(k))
+        assert spy.steps == list(range(10))
+        assert sum(node.health.drops.values()) == 10 * len(BAD_MESSAGES)
+    finally:
+        node.destroy_node()
 
 
 def test_each_drop_is_counted_by_cause(rclpy_context: Any) -> None:
@@ -275,62 +304,67 @@ def model(data: dict) -> faults.FaultModel:
     return faults.fault_model_from_dict(data, SCN)
 
 
+def link(data: dict, sender: int, receiver: int, lag: int) -> Link:
+    """Return the receiving end of link ``sender > receiver`` under the fault file ``data``."""
+    return Link(model(data).fates(sender, receiver), lag)
+
+
 def test_no_faults_is_the_lockstep_rule() -> None:
-    link = model({}).link(2, 1, lag=1)
-    assert link.trivial
-    assert [link.wanted(k, 50) for k in range(3)] == [None, 0, 1]
-    assert model({}).link(faults.LEADER, 1, lag=0).wanted(0, 0) == 0
+    neighbour = link({}, 2, 1, lag=1)
+    assert neighbour.trivial
+    assert [neighbour.wanted(k, 50) for k in range(3)] == [None, 0, 1]
+    assert link({}, faults.LEADER, 1, lag=0).wanted(0, 0) == 0
 
 
 def test_drops_are_reproducible_and_at_the_configured_rate() -> None:
     data = {'seed': 5, 'default': {'drop': 0.3}}
-    a = model(data).link(2, 1, lag=1)
-    b = model(data).link(2, 1, lag=1)
-    other = model(data).link(3, 1, lag=1)
-    fates = [a.dropped(m) for m in range(20000)]
-    assert fates == [b.dropped(m) for m in range(20000)]
-    assert fates != [other.dropped(m) for m in range(20000)]
+    a = link(data, 2, 1, lag=1)
+    b = link(data, 2, 1, lag=1)
+    other = link(data, 3, 1, lag=1)
+    fates = [a.fates.dropped(m) for m in range(20000)]
+    assert fates == [b.fates.dropped(m) for m in range(20000)]
+    assert fates != [other.fates.dropped(m) for m in range(20000)]
     assert abs(np.mean(fates) - 0.3) < 0.015
     # the fate of a step does not depend on the order of the questions
-    assert [a.dropped(m) for m in range(19999, -1, -1)] == fates[::-1]
+    assert [a.fates.dropped(m) for m in range(19999, -1, -1)] == fates[::-1]
 
 
 def test_a_dropped_estimate_falls_back_to_the_newest_usable_one() -> None:
-    link = model({'seed': 1, 'default': {'drop': 0.5}}).link(2, 1, lag=1)
+    lossy = link({'seed': 1, 'default': {'drop': 0.5}}, 2, 1, lag=1)
     for k in range(1, 200):
-        m = link.wanted(k, 50)
+        m = lossy.wanted(k, 50)
         if m is None:                       # everything since the start was dropped
-            assert all(link.dropped(x) for x in range(k))
+            assert all(lossy.fates.dropped(x) for x in range(k))
             continue
-        assert m <= k - 1 and not link.dropped(m)
-        assert all(link.dropped(x) for x in range(m + 1, k))
+        assert m <= k - 1 and not lossy.fates.dropped(m)
+        assert all(lossy.fates.dropped(x) for x in range(m + 1, k))
 
 
 def test_delay_and_jitter() -> None:
-    link = model({'default': {'delay_steps': 5}}).link(2, 1, lag=1)
-    assert link.wanted(10, 50) == 4 and link.wanted(5, 50) is None
-    assert link.wanted(10, 3) is None           # older than max_age: left out
-    jitter = model({'default': {'delay_s': 0.02, 'jitter_steps': 3}}).link(2, 1, lag=1)
+    delayed = link({'default': {'delay_steps': 5}}, 2, 1, lag=1)
+    assert delayed.wanted(10, 50) == 4 and delayed.wanted(5, 50) is None
+    assert delayed.wanted(10, 3) is None           # older than max_age: left out
+    jitter = link({'default': {'delay_s': 0.02, 'jitter_steps': 3}}, 2, 1, lag=1)
     delays = {jitter.usable_from(m) - m - 1 for m in range(1000)}
     assert delays == {2, 3, 4, 5}
-    link.receive(3, np.ones(5))
-    link.receive(4, 2 * np.ones(5))
-    m, value, _ = link.take(10, 50)
+    delayed.receive(3, np.ones(5))
+    delayed.receive(4, 2 * np.ones(5))
+    m, value, _ = delayed.take(10, 50)
     assert m == 4 and value.tolist() == [2.0] * 5
 
 
 def test_noise_is_added_per_message() -> None:
-    link = model({'seed': 2, 'default': {'noise_std': 0.1}}).link(3, 2, lag=1)
-    link.receive(7, np.zeros(5))
-    value, _ = link.get(7)
-    assert value.tolist() == link.get(7)[0].tolist() != [0.0] * 5
+    noisy = link({'seed': 2, 'default': {'noise_std': 0.1}}, 3, 2, lag=1)
+    noisy.receive(7, np.zeros(5))
+    value, _ = noisy.get(7)
+    assert value.tolist() == noisy.get(7)[0].tolist() != [0.0] * 5
     assert 0 < np.abs(value).max() < 1.0
 
 
 def test_partitions_cut_across_groups_only() -> None:
     m = model({'partitions': [{'start': 1.0, 'end': 2.0, 'groups': [['leader', 1], [2, 3]]}]})
-    across, within = m.link(1, 2, lag=1), m.link(2, 3, lag=1)
-    leader = m.link(faults.LEADER, 1, lag=0)
+    across, within = m.fates(1, 2), m.fates(2, 3)
+    leader = m.fates(faults.LEADER, 1)
     assert [across.dropped(k) for k in (99, 100, 199, 200)] == [False, True, True, False]
     assert not any(within.dropped(k) for k in range(300))
     assert not any(leader.dropped(k) for k in range(300))

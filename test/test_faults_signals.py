@@ -30,7 +30,7 @@ from test_dds_system import PAPER, RUN_TIMEOUT_S, next_domain_id, output
 from test_faults_dds import last_finite, process_pids, run_orchestrator, wait_for
 
 from formation_control import bag
-from formation_control.nodes.common import SUMMARY_PREFIX
+from formation_control.ros.names import SUMMARY_PREFIX
 
 pytestmark = pytest.mark.dds
 

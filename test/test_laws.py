@@ -161,3 +161,25 @@ def test_yaw_quaternion_round_trip(theta):
     z, w = yaw_to_quaternion(theta)
     assert abs(wrap(quaternion_to_yaw(z, w) - theta)) < 1e-9
     assert roundtrip_yaw(theta) == pytest.approx(float(quaternion_to_yaw(z, w)))
+
+
+def test_yaw_quaternion_roundtrip_is_exact_on_the_whole_circle():
+    """Yaw -> quaternion -> yaw is the identity on (-pi, pi] to 1e-15."""
+    theta = np.concatenate([np.linspace(-np.pi, np.pi, 10001), [0.0, np.pi, -np.pi, 1e-300]])
+    z, w = yaw_to_quaternion(theta)
+    np.testing.assert_allclose(z * z + w * w, 1.0, rtol=0, atol=1e-15)
+    back = quaternion_to_yaw(z, w, np.zeros_like(z), np.zeros_like(z))
+    np.testing.assert_allclose(back, theta, rtol=0, atol=1e-15)
+    assert quaternion_to_yaw(*yaw_to_quaternion(0.3), 0.0, 0.0) == pytest.approx(0.3, abs=1e-16)
+    # out of range headings come back wrapped
+    assert quaternion_to_yaw(*yaw_to_quaternion(2 * np.pi + 0.5), 0.0, 0.0) == pytest.approx(0.5)
+
+
+def test_quaternion_to_yaw_matches_scipy_for_general_rotations():
+    """The yaw of a general 3-D rotation agrees with scipy."""
+    rot = pytest.importorskip('scipy.spatial.transform').Rotation
+    rng = np.random.default_rng(3)
+    quats = rot.random(200, random_state=rng).as_quat()  # x, y, z, w
+    yaw = quaternion_to_yaw(quats[:, 2], quats[:, 3], quats[:, 0], quats[:, 1])
+    expected = rot.from_quat(quats).as_euler('ZYX')[:, 0]
+    np.testing.assert_allclose(yaw, expected, atol=1e-12)

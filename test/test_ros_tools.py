@@ -12,12 +12,16 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
 from rosbags.interfaces import QosTime as T
-from rosbags.rosbag2.metadata import parse_qos
 from rosgraph_msgs.msg import Clock
 
-from formation_control import bag, cli, graph_check, params_file, record, replay
-from formation_control.core.params import ConfigError, Scenario, load_scenario
+from formation_control import bag, cli
+from formation_control.core.config import ConfigError
+from formation_control.core.params import Scenario, load_scenario
 from formation_control.nodes import markers_node
+from formation_control.ros import codec, interfaces, qos
+from formation_control.ros.names import estimate_topic
+from formation_control.ros.recorder import is_hidden_topic
+from formation_control.tools import graph, params_file, replay
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / 'config' / 'paper.yaml'
@@ -32,9 +36,9 @@ def paper() -> Scenario:
 # -- graph --------------------------------------------------------------------------------
 
 
-def _paper_graph(**changes: object) -> graph_check.LiveGraph:
+def _paper_graph(**changes: object) -> graph.LiveGraph:
     """Return the paper system's live graph (a recorder hears all), with changes."""
-    est = graph_check.estimate_topic
+    est = estimate_topic
     subscribers = {
         '/leader/state': {'/robot_1/follower', '/recorder'},
         est(1): {'/robot_2/follower', '/robot_3/follower', '/recorder'},
@@ -46,17 +50,17 @@ def _paper_graph(**changes: object) -> graph_check.LiveGraph:
     nodes = {'/leader', '/plant', '/recorder', *(f'/robot_{i}/follower' for i in (1, 2, 3))}
     subscribers.update(changes.get('subscribers', {}))
     publishers.update(changes.get('publishers', {}))
-    return graph_check.live_graph_from_mapping(subscribers, publishers,
+    return graph.live_graph_from_mapping(subscribers, publishers,
                                                changes.get('nodes', nodes))
 
 
 def test_graph_of_the_configured_system_matches(paper: Scenario) -> None:
-    report = graph_check.compare(paper, _paper_graph())
+    report = graph.compare(paper, _paper_graph())
     assert report.matches and not report.missing
     assert report.rows[1] == {'leader': 'x', 1: '.', 2: 'x', 3: 'x'}
     assert report.rows[2] == {'leader': '.', 1: 'x', 2: '.', 3: 'x'}
     assert report.others == {'/recorder': ['leader', 1, 2, 3]}
-    text = graph_check.format_report(paper, report)
+    text = graph.format_report(paper, report)
     assert 'matches the configured topology (paper, 3 followers)' in text
     assert '/recorder: leader, robot_1, robot_2, robot_3' in text
 
@@ -64,35 +68,35 @@ def test_graph_of_the_configured_system_matches(paper: Scenario) -> None:
 def test_graph_extra_edge_is_a_final_mismatch(paper: Scenario) -> None:
     live = _paper_graph(subscribers={'/leader/state': {'/robot_1/follower',
                                                        '/robot_2/follower'}})
-    report = graph_check.compare(paper, live)
+    report = graph.compare(paper, live)
     assert not report.matches and not report.missing      # nothing to wait for
-    assert report.rows[2]['leader'] == graph_check.EXTRA
+    assert report.rows[2]['leader'] == graph.EXTRA
     assert report.row_status[2] == 'mismatch' and report.differences == 1
-    assert 'MISMATCH: 1 difference(s)' in graph_check.format_report(paper, report)
+    assert 'MISMATCH: 1 difference(s)' in graph.format_report(paper, report)
 
 
 def test_graph_missing_edge_and_missing_node(paper: Scenario) -> None:
-    est = graph_check.estimate_topic
+    est = estimate_topic
     live = _paper_graph(subscribers={est(3): {'/robot_1/follower'}})
-    report = graph_check.compare(paper, live)
-    assert report.missing and report.rows[2][3] == graph_check.MISSING
+    report = graph.compare(paper, live)
+    assert report.missing and report.rows[2][3] == graph.MISSING
     gone = _paper_graph(
         subscribers={est(1): {'/robot_2/follower'}, est(2): {'/robot_1/follower'},
                      est(3): {'/robot_1/follower', '/robot_2/follower'}},
         publishers={est(3): set()},
         nodes={'/leader', '/robot_1/follower', '/robot_2/follower'})
-    report = graph_check.compare(paper, gone)
+    report = graph.compare(paper, gone)
     assert report.row_status[3] == 'not running'
     assert report.publisher_status[est(3)] == ([], 'missing /robot_3/follower')
 
 
 def test_graph_unknown_follower_and_foreign_publisher(paper: Scenario) -> None:
-    est = graph_check.estimate_topic
+    est = estimate_topic
     live = _paper_graph(subscribers={est(9): {'/robot_1/follower'}},
                         publishers={est(9): {'/robot_9/follower'},
                                     '/leader/state': {'/leader', '/rosbag2_player'}})
-    report = graph_check.compare(paper, live)
-    assert 9 in report.columns and report.rows[1][9] == graph_check.EXTRA
+    report = graph.compare(paper, live)
+    assert 9 in report.columns and report.rows[1][9] == graph.EXTRA
     assert report.row_status[9] == 'not configured'
     assert report.publisher_status['/leader/state'][1] == 'unexpected /rosbag2_player'
     assert report.publisher_status[est(9)][1] == 'not configured'
@@ -102,33 +106,47 @@ def test_graph_unknown_follower_and_foreign_publisher(paper: Scenario) -> None:
 # -- record -------------------------------------------------------------------------------
 
 
-def test_offered_qos_yaml_roundtrips_through_rosbags() -> None:
+def test_offered_qos_is_the_typed_rosbags_value() -> None:
     profile = QoSProfile(depth=7, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     profile.deadline = Duration(seconds=1, nanoseconds=5)
-    (parsed,) = parse_qos(record.offered_qos_yaml([profile]))
+    parsed = qos.bag_qos(profile)
+    assert isinstance(parsed, Qos)
     assert parsed.history == QosHistory.KEEP_LAST and parsed.depth == 7
     assert parsed.reliability == QosReliability.RELIABLE
     assert parsed.durability == QosDurability.TRANSIENT_LOCAL
     assert parsed.deadline == T(1, 5)
     assert parsed.liveliness == QosLiveliness.SYSTEM_DEFAULT
-    assert record.offered_qos_yaml([]) == ''
+    # an infinite duration (as discovered endpoints report it) is stored as rosbag2 does
+    profile.lifespan = Duration(nanoseconds=2**63 - 1)
+    assert qos.bag_qos(profile).lifespan == INFINITE
+
+
+def test_offered_qos_is_stored_in_the_bag(tmp_path: Path) -> None:
+    from rosbags.rosbag2 import Reader
+
+    offered = QoSProfile(depth=3, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    with bag.BagWriter(tmp_path / 'q') as writer:
+        writer.add_topic('/latched', 'std_msgs/msg/String', [qos.bag_qos(offered)])
+    with Reader(tmp_path / 'q') as reader:
+        (conn,) = reader.connections
+    assert conn.ext.offered_qos_profiles == [qos.bag_qos(offered)]
 
 
 def test_subscription_qos_matches_every_offer() -> None:
     latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     volatile_best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-    qos = record.subscription_qos([latched])
-    assert (qos.reliability, qos.durability) == (ReliabilityPolicy.RELIABLE,
-                                                 DurabilityPolicy.TRANSIENT_LOCAL)
-    qos = record.subscription_qos([latched, volatile_best_effort])
-    assert (qos.reliability, qos.durability) == (ReliabilityPolicy.BEST_EFFORT,
-                                                 DurabilityPolicy.VOLATILE)
-    assert qos.depth == record.SUBSCRIPTION_DEPTH
+    matched = qos.subscription_qos([latched])
+    assert (matched.reliability, matched.durability) == (ReliabilityPolicy.RELIABLE,
+                                                         DurabilityPolicy.TRANSIENT_LOCAL)
+    matched = qos.subscription_qos([latched, volatile_best_effort])
+    assert (matched.reliability, matched.durability) == (ReliabilityPolicy.BEST_EFFORT,
+                                                         DurabilityPolicy.VOLATILE)
+    assert matched.depth == qos.RECORDER_DEPTH
 
 
 def test_hidden_topics() -> None:
-    assert record.is_hidden_topic('/_private/x') and record.is_hidden_topic('/a/_b')
-    assert not record.is_hidden_topic('/robot_1/pose')
+    assert is_hidden_topic('/_private/x') and is_hidden_topic('/a/_b')
+    assert not is_hidden_topic('/robot_1/pose')
 
 
 def test_unknown_message_type_is_read_from_share_msg(tmp_path: Path) -> None:
@@ -137,13 +155,13 @@ def test_unknown_message_type_is_read_from_share_msg(tmp_path: Path) -> None:
     (msg_dir / 'Inner.msg').write_text('float64 value\n')
     (msg_dir / 'Outer.msg').write_text('# a comment\nint32 LIMIT=3\ngeometry_msgs/Point at\n'
                                        'Inner[] inner\nfc_test_msgs/Inner[2] pair\n')
-    record.ensure_message_type('fc_test_msgs/msg/Outer', [tmp_path])
+    interfaces.ensure_message_type('fc_test_msgs/msg/Outer', [tmp_path])
     assert {'fc_test_msgs/msg/Outer', 'fc_test_msgs/msg/Inner'} <= set(bag.TYPESTORE.types)
     with bag.BagWriter(tmp_path / 'b') as writer:      # the bag stores its definition
         writer.add_topic('/outer', 'fc_test_msgs/msg/Outer')
     with pytest.raises(ValueError, match='no definition of fc_test_msgs/msg/Missing'):
-        record.ensure_message_type('fc_test_msgs/msg/Missing', [tmp_path])
-    record.ensure_message_type('nav_msgs/msg/Odometry', [])      # known: nothing to read
+        interfaces.ensure_message_type('fc_test_msgs/msg/Missing', [tmp_path])
+    interfaces.ensure_message_type('nav_msgs/msg/Odometry', [])      # known: nothing to read
 
 
 # -- replay -------------------------------------------------------------------------------
@@ -155,12 +173,15 @@ def _qos(reliability: QosReliability, durability: QosDurability, depth: int = 0)
 
 
 def test_merged_qos_serves_every_recorded_reader() -> None:
-    assert replay.merged_qos([]) == replay.TopicQos(True, False, replay.MIN_DEPTH)
+    assert qos.replay_qos([]) == qos.TopicQos(True, False, qos.REPLAY_MIN_DEPTH)
     latched = _qos(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL)
     best_effort = _qos(QosReliability.BEST_EFFORT, QosDurability.VOLATILE, depth=500)
-    assert replay.merged_qos([latched]) == replay.TopicQos(True, True, replay.MIN_DEPTH)
-    assert replay.merged_qos([best_effort]) == replay.TopicQos(False, False, 500)
-    assert replay.merged_qos([latched, best_effort]) == replay.TopicQos(True, True, 500)
+    assert qos.replay_qos([latched]) == qos.TopicQos(True, True, qos.REPLAY_MIN_DEPTH)
+    assert qos.replay_qos([best_effort]) == qos.TopicQos(False, False, 500)
+    assert qos.replay_qos([latched, best_effort]) == qos.TopicQos(True, True, 500)
+    profile = qos.TopicQos(False, True, 7).profile()
+    assert (profile.reliability, profile.durability, profile.depth) == (
+        ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.TRANSIENT_LOCAL, 7)
 
 
 def test_playback_offset_scales_with_the_rate() -> None:
@@ -171,7 +192,7 @@ def test_playback_offset_scales_with_the_rate() -> None:
 
 @pytest.mark.parametrize('t_ns', [0, 1, 1_234_567_890_123, 2**31 * 10**9 - 1])
 def test_clock_cdr_is_what_rclpy_reads(t_ns: int) -> None:
-    msg = deserialize_message(replay.clock_cdr(t_ns), Clock)
+    msg = deserialize_message(codec.encode_clock(t_ns), Clock)
     assert msg.clock.sec * 10**9 + msg.clock.nanosec == t_ns
 
 
@@ -281,5 +302,5 @@ def test_tool_options_are_checked_before_ros_starts(tmp_path: Path) -> None:
 
 def test_graph_timeout_argument_default() -> None:
     parser = argparse.ArgumentParser()
-    graph_check.add_arguments(parser, str(PAPER))
-    assert parser.parse_args([]).timeout == graph_check.TIMEOUT_S
+    graph.add_arguments(parser, str(PAPER))
+    assert parser.parse_args([]).timeout == graph.TIMEOUT_S

@@ -1,11 +1,12 @@
 """In-process closed loop: N followers, the plant and the leader in one numpy loop.
 
-Communication semantics are those of the lockstep DDS run (DESIGN.md): at step k each
-follower gets pose k and leader state k, and its neighbours' leader estimates of step
-k-1; every communicated heading goes through a quaternion and back as in a message. The
-followers run through ``follower_step`` (the same function a follower node's
-``Follower`` calls), stacked over the follower axis, or over (scenario, follower) axes in
-``run_batch``.
+Communication semantics are those of the lockstep DDS run (DESIGN.md): which messages
+step k of each follower uses, and the information age it publishes, come from
+:class:`~formation_control.core.inbox.TeamInbox`, the follower node's inbox rules over the
+whole team (pose k, leader state k, the neighbours' leader estimates of step k-1); every
+communicated heading goes through a quaternion and back as in a message. The followers run
+through ``follower_step`` (the same function a follower node's ``Follower`` calls),
+stacked over the follower axis, or over (scenario, follower) axes in ``run_batch``.
 """
 
 from __future__ import annotations
@@ -16,9 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation_control.core import graph, model
+from formation_control.core import model
 from formation_control.core.angles import roundtrip_yaw, wrap
 from formation_control.core.follower import follower_step, initial_state, noise_generator
+from formation_control.core.inbox import TeamInbox
 from formation_control.core.leader import leader_state
 from formation_control.core.params import Scenario
 from formation_control.core.recording import RunArrays
@@ -60,14 +62,12 @@ def run(scn: Scenario, duration: float | None = None,
     n = len(ids)
     rec = RunArrays.empty(steps, ids, scn.to_dict(), period)
     offsets = np.array([f.offset for f in scn.followers], dtype=float)
-    links = scn.leader_links
     truth = initial_truth(np.array([f.initial_pose for f in scn.followers], dtype=float))
     coeffs = disturbance_coefficients(scn)
-    nbr_index, nbr_weight = graph.neighbour_table(scn.adjacency)
+    inbox = TeamInbox(scn)
     std = scn.variant.comm_noise_std
     rngs = [noise_generator(scn, i) for i in ids] if std > 0 else []
     state = initial_state(measure(truth), offsets)
-    published = np.zeros((n, 5))
     started = time.perf_counter()
     for k in range(steps):
         t = k * period
@@ -76,8 +76,11 @@ def run(scn: Scenario, duration: float | None = None,
         leader = true_leader.copy()
         leader[2] = roundtrip_yaw(leader[2])     # as decoded from /leader/state
         noise = np.stack([r.normal(0.0, std, size=5) for r in rngs]) if rngs else None
-        out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (n, 5)), links,
-                            published[nbr_index], nbr_weight, offsets, noise)
+        heard = inbox.inputs(k)
+        out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (n, 5)),
+                            heard.leader_gain, heard.neighbours, heard.weights, offsets, noise,
+                            neighbour_age=heard.ages)
+        rec.info_age[k] = inbox.commit(k, heard, out.leader_estimate)
         rec.leader[k] = true_leader
         rec.truth[k] = truth
         rec.pose[k] = pose
@@ -87,7 +90,6 @@ def run(scn: Scenario, duration: float | None = None,
         rec.disturbance[k] = model.disturbance(coeffs, t)
         rec.cmd[k] = out.cmd
         rec.effort[k] = out.effort
-        published = out.leader_estimate
         if k + 1 < steps:
             truth = model.integrate(scn.robot, truth, model.wheel_to_body(out.effort), coeffs,
                                     t, period, scn.scenario.plant_substeps)
@@ -120,14 +122,11 @@ def run_batch(scn: Scenario, initial_poses: np.ndarray, disturbance_coeffs: np.n
     steps = scn.steps if duration is None else int(round(duration / period)) + 1
     m, n = initial_poses.shape[:2]
     offsets = np.broadcast_to(np.array([f.offset for f in scn.followers], float), (m, n, 2))
-    links = np.broadcast_to(scn.leader_links, (m, n))
     truth = initial_truth(initial_poses.astype(float))
-    nbr_index, nbr_weight = graph.neighbour_table(scn.adjacency)
-    weights = np.broadcast_to(nbr_weight, (m,) + nbr_weight.shape)
+    inbox = TeamInbox(scn)
     std = scn.variant.comm_noise_std
     rng = np.random.default_rng(noise_seeds) if std > 0 else None
     state = initial_state(measure(truth), offsets)
-    published = np.zeros((m, n, 5))
     last5 = max(1, int(round(5.0 / period)))
     sq_sum = np.zeros((m, n))
     vmax = np.zeros((m, n))
@@ -138,14 +137,17 @@ def run_batch(scn: Scenario, initial_poses: np.ndarray, disturbance_coeffs: np.n
         pose = measure(truth)
         leader = leader_message(scn, k)
         noise = rng.normal(0.0, std, size=(m, n, 5)) if rng is not None else None
-        out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (m, n, 5)), links,
-                            published[:, nbr_index], weights, offsets, noise)
+        heard = inbox.inputs(k, (m,))
+        out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (m, n, 5)),
+                            np.broadcast_to(heard.leader_gain, (m, n)), heard.neighbours,
+                            np.broadcast_to(heard.weights, (m,) + heard.weights.shape),
+                            offsets, noise, neighbour_age=heard.ages)
+        inbox.commit(k, heard, out.leader_estimate)
         slot = leader_state(scn.leader, t)[:2] - offsets
         err = np.hypot(*(truth[..., :2] - slot).transpose(2, 0, 1))
         if k >= steps - last5:
             sq_sum += err ** 2
         vmax = np.maximum(vmax, np.abs(out.cmd[..., 0]))
-        published = out.leader_estimate
         if k + 1 < steps:
             truth = model.integrate(scn.robot, truth, model.wheel_to_body(out.effort),
                                     disturbance_coeffs, t, period, scn.scenario.plant_substeps)

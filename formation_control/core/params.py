@@ -10,33 +10,23 @@ stable when sampled, k_b below the leader's acceleration bound (Theorem 1).
 from __future__ import annotations
 
 import dataclasses
-import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from formation_control.core import config
 from formation_control.core import graph as graph_mod
 from formation_control.core import observer as observer_mod
+from formation_control.core.config import ConfigError
 from formation_control.core.dynamic import DynamicGains
 from formation_control.core.estimator import ESTIMATORS, EstimatorGains
 from formation_control.core.kinematic import CONTROLLERS, KinematicGains
 from formation_control.core.leader import TRAJECTORIES, LeaderParams, acceleration_bounds
 from formation_control.core.model import DisturbanceParams, RobotParams, Sinusoid
 from formation_control.core.observer import OBSERVERS, ObserverGains
-
-
-class ConfigError(ValueError):
-    """A scenario that cannot run; ``key`` is the dotted path of the offending entry."""
-
-    def __init__(self, key: str, reason: str) -> None:
-        """Record the offending key and why it is refused."""
-        super().__init__(f'{key}: {reason}')
-        self.key = key
-        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -188,30 +178,16 @@ LEADER_KEYS: dict[str, set[str]] = {
 LEADER_OPTIONAL = {'clockwise', 'speed_ramp'}
 
 
-def _number(value: Any, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(key, f'expected a number, got {type(value).__name__} {value!r}')
-    if not math.isfinite(value):
-        raise ConfigError(key, f'must be finite, got {value!r}')
-    return float(value)
-
-
 def _convert(kind: Any, value: Any, key: str) -> Any:
     origin = typing.get_origin(kind)
     if kind is float:
-        return _number(value, key)
+        return config.number(value, key)
     if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(key, f'expected an integer, got {type(value).__name__} {value!r}')
-        return value
+        return config.integer(value, key)
     if kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(key, f'expected true or false, got {value!r}')
-        return value
+        return config.boolean(value, key)
     if kind is str:
-        if not isinstance(value, str):
-            raise ConfigError(key, f'expected a string, got {type(value).__name__} {value!r}')
-        return value
+        return config.string(value, key)
     if origin is tuple:
         args = typing.get_args(kind)
         if not isinstance(value, list | tuple) or len(value) != len(args):
@@ -224,15 +200,10 @@ def _convert(kind: Any, value: Any, key: str) -> Any:
 
 
 def _build(cls: type, data: Any, key: str, allowed: set[str] | None = None) -> Any:
-    if not isinstance(data, dict):
-        raise ConfigError(key, f'expected a mapping, got {type(data).__name__} {data!r}')
+    config.mapping(data, key)
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
-    permitted = allowed if allowed is not None else set(names)
-    for name in data:
-        if name not in permitted:
-            raise ConfigError(f'{key}.{name}' if key else str(name),
-                              f'unknown key; allowed keys are {sorted(permitted)}')
+    config.known_keys(data, allowed if allowed is not None else names, key)
     values = {}
     if allowed is None:
         optional = OPTIONAL.get(cls, set())
@@ -247,45 +218,28 @@ def _build(cls: type, data: Any, key: str, allowed: set[str] | None = None) -> A
     return cls(**values)
 
 
-def _choice(value: str, choices: tuple[str, ...], key: str) -> None:
-    if value not in choices:
-        raise ConfigError(key, f'must be one of {list(choices)}, got {value!r}')
-
-
 def _positive(obj: Any, key: str, names: list[str] | None = None, allow_zero: bool = False
               ) -> None:
+    """Check that the numeric fields ``names`` (default: all) of a dataclass are > 0 (>= 0)."""
+    check = config.non_negative if allow_zero else config.positive
     for f in dataclasses.fields(obj):
-        if names is not None and f.name not in names:
-            continue
         value = getattr(obj, f.name)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            continue
-        if value < 0 or (value == 0 and not allow_zero):
-            need = 'non-negative' if allow_zero else 'positive'
-            raise ConfigError(f'{key}.{f.name}', f'must be {need}, got {value!r}')
+        if (names is None or f.name in names) and not isinstance(value, bool) \
+                and isinstance(value, int | float):
+            check(value, f'{key}.{f.name}')
 
 
 def scenario_from_dict(data: Any) -> Scenario:
     """Build and validate a scenario from plain data (a parsed YAML document)."""
-    if not isinstance(data, dict):
-        raise ConfigError('(top level)', f'expected a mapping, got {type(data).__name__}')
-    sections = {'scenario', 'leader', 'robot', 'followers', 'graph', 'gains', 'variant'}
-    for name in data:
-        if name not in sections:
-            raise ConfigError(str(name), f'unknown key; allowed keys are {sorted(sections)}')
-    for name in sections - {'variant'}:
-        if name not in data:
-            raise ConfigError(name, 'missing required section')
+    config.mapping(data, '(top level)')
+    sections = ['scenario', 'leader', 'robot', 'followers', 'graph', 'gains', 'variant']
+    config.known_keys(data, sections)
+    config.required_keys(data, sections[:-1], what='section')
     settings = _build(Settings, data['scenario'], 'scenario')
     leader_data = data['leader']
-    if not isinstance(leader_data, dict):
-        raise ConfigError('leader', 'expected a mapping')
-    if 'trajectory' not in leader_data:
-        raise ConfigError('leader.trajectory', 'missing required key')
-    trajectory = leader_data['trajectory']
-    if not isinstance(trajectory, str) or trajectory not in LEADER_KEYS:
-        raise ConfigError('leader.trajectory', f'must be one of {list(TRAJECTORIES)}, '
-                          f'got {trajectory!r}')
+    config.mapping(leader_data, 'leader')
+    config.required_keys(leader_data, ['trajectory'], 'leader')
+    trajectory = config.choice(leader_data['trajectory'], TRAJECTORIES, 'leader.trajectory')
     leader = _build(LeaderParams, leader_data, 'leader', allowed=LEADER_KEYS[trajectory])
     robot = _build(RobotParams, data['robot'], 'robot')
     followers_data = data['followers']
@@ -294,13 +248,9 @@ def scenario_from_dict(data: Any) -> Scenario:
     followers = tuple(_build(FollowerSpec, f, f'followers[{i}]')
                       for i, f in enumerate(followers_data))
     graph_data = data['graph']
-    if not isinstance(graph_data, dict):
-        raise ConfigError('graph', 'expected a mapping with key adjacency')
-    for name in graph_data:
-        if name != 'adjacency':
-            raise ConfigError(f'graph.{name}', "unknown key; allowed keys are ['adjacency']")
-    if 'adjacency' not in graph_data:
-        raise ConfigError('graph.adjacency', 'missing required key')
+    config.mapping(graph_data, 'graph', 'a mapping with key adjacency')
+    config.known_keys(graph_data, ['adjacency'], 'graph')
+    config.required_keys(graph_data, ['adjacency'], 'graph')
     adjacency = _adjacency(graph_data['adjacency'], len(followers))
     gains = _build(Gains, data['gains'], 'gains')
     variant = _build(Variant, data.get('variant', {}), 'variant')
@@ -315,7 +265,7 @@ def _adjacency(value: Any, n: int) -> np.ndarray:
     for i, row in enumerate(value):
         if not isinstance(row, list) or len(row) != n:
             raise ConfigError(f'{key}[{i}]', f'expected a row of {n} numbers, got {row!r}')
-        rows.append([_number(x, f'{key}[{i}][{j}]') for j, x in enumerate(row)])
+        rows.append([config.number(x, f'{key}[{i}][{j}]') for j, x in enumerate(row)])
     return np.array(rows, dtype=float).reshape(n, n)
 
 
@@ -336,9 +286,9 @@ def validate(s: Scenario) -> Scenario:
     _positive(s.gains.kinematic, 'gains.kinematic', ['smc_eta_v', 'smc_eta_omega'],
               allow_zero=True)
     _positive(s.gains.dynamic, 'gains.dynamic')
-    _choice(s.variant.estimator, ESTIMATORS, 'variant.estimator')
-    _choice(s.variant.controller, CONTROLLERS, 'variant.controller')
-    _choice(s.variant.observer, OBSERVERS, 'variant.observer')
+    config.choice(s.variant.estimator, ESTIMATORS, 'variant.estimator')
+    config.choice(s.variant.controller, CONTROLLERS, 'variant.controller')
+    config.choice(s.variant.observer, OBSERVERS, 'variant.observer')
     _positive(s.variant, 'variant', ['comm_noise_std'], allow_zero=True)
     _validate_followers(s)
     _validate_graph(s)
@@ -449,13 +399,48 @@ def consensus_radius(adjacency: np.ndarray, leader_links: np.ndarray, gain_step:
 
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario YAML file."""
-    path = Path(path)
+    return scenario_from_dict(config.load_yaml_file(path))
+
+
+def gain_values(scn: Scenario) -> dict[str, float]:
+    """Every gain of a scenario by its parameter name ``gains.<section>.<name>``."""
+    return {f'gains.{section.name}.{f.name}': float(getattr(getattr(scn.gains, section.name),
+                                                            f.name))
+            for section in dataclasses.fields(scn.gains)
+            for f in dataclasses.fields(getattr(scn.gains, section.name))}
+
+
+def with_overrides(scn: Scenario, changes: dict[str, Any], robot_id: int | None = None
+                   ) -> Scenario:
+    """Return ``scn`` with gains and a leader link replaced, validated again.
+
+    ``changes`` maps ``gains.<section>.<name>`` to a number, and ``leader_link`` to the new
+    a_i0 of follower ``robot_id``. Raises ConfigError naming the key: an unknown gain, a
+    value that is not a finite number, or one the scenario's validation refuses (a
+    negative gain, a non-Hurwitz observer, ...); a condition on several keys names the
+    keys that were changed too.
+    """
+    groups: dict[str, dict[str, float]] = {}
+    sections: dict[str, Any] = {}
+    for key, value in changes.items():
+        if key == 'leader_link' and robot_id is not None:
+            link = config.number(value, key)
+            sections['followers'] = tuple(dataclasses.replace(f, leader_link=link)
+                                          if f.id == robot_id else f for f in scn.followers)
+            continue
+        parts = key.split('.')
+        if len(parts) != 3 or parts[0] != 'gains' or not hasattr(scn.gains, parts[1]) or \
+                not hasattr(getattr(scn.gains, parts[1]), parts[2]):
+            raise ConfigError(key, 'no such gain')
+        groups.setdefault(parts[1], {})[parts[2]] = config.number(value, key)
+    if groups:
+        sections['gains'] = dataclasses.replace(scn.gains, **{
+            name: dataclasses.replace(getattr(scn.gains, name), **values)
+            for name, values in groups.items()})
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(str(path), f'cannot read: {exc.strerror}') from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(str(path), f'not valid YAML: {exc}') from None
-    return scenario_from_dict(data)
+        return scn.replace(**sections)
+    except ConfigError as exc:
+        if exc.key in changes:
+            raise
+        changed = ', '.join(f'{k}={v}' for k, v in changes.items())
+        raise ConfigError(exc.key, f'{exc.reason} (with {changed})') from None

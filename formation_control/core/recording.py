@@ -31,6 +31,7 @@ class RunArrays:
     disturbance: np.ndarray            # (K, N, 2) true delta1, delta2 (plant)
     cmd: np.ndarray                    # (K, N, 2) kinematic command v_cmd, omega_cmd
     effort: np.ndarray                 # (K, N, 2) wheel torque left, right [N m]
+    info_age: np.ndarray               # (K, N) information age of the leader estimate [s]
     scenario: dict = field(default_factory=dict)   # resolved scenario (params.to_dict())
     wall_s: float = float('nan')       # wall time the run took, if known
 
@@ -65,5 +66,6 @@ class RunArrays:
             disturbance=nan(steps, n, 2),
             cmd=nan(steps, n, 2),
             effort=nan(steps, n, 2),
+            info_age=nan(steps, n),
             scenario=dict(scenario or {}),
         )

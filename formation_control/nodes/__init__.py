@@ -1,6 +1,7 @@
-"""Thin rclpy wrappers around the control core: leader, follower, plant and recorder.
+"""The package's ROS 2 nodes: leader, follower, plant, recorder, markers.
 
-Every node only converts messages to numpy arrays and back and calls into
-:mod:`formation_control.core`; the control math lives there. Shared pieces (topic names,
-QoS, message conversion, parameters, the Jazzy-style ``main``) are in :mod:`.common`.
+One node class per file, with its parameters declared up front in its constructor, small
+callbacks and a Jazzy-style ``main()``. A node only moves messages between DDS and
+:mod:`formation_control.core` (the laws, the inbox rules, the input validator); what nodes
+share (names, codec, QoS, parameters, base class, spin loop) is :mod:`formation_control.ros`.
 """

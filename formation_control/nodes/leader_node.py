@@ -16,24 +16,34 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from formation_control.core import config
+from formation_control.core.config import ConfigError
 from formation_control.core.leader import leader_state
-from formation_control.core.params import ConfigError
-from formation_control.nodes import common, health
-from formation_control.nodes.common import (
+from formation_control.ros import codec, health, parameters, runtime
+from formation_control.ros.names import (
     CLOCK_TOPIC,
     LEADER_CHILD_FRAME,
     LEADER_NODE,
     LEADER_TOPIC,
-    FormationNode,
-    to_float,
+    period_ns,
+    step_of,
 )
+from formation_control.ros.node import FormationNode
+from formation_control.ros.parameters import ParamSpec
 
 #: Default of ``silent_from`` / ``silent_until``: no silence.
 NEVER = -1.0
+
+SILENT_FROM = ParamSpec('silent_from', NEVER, 'fault injection: sim second from which the '
+                        'leader publishes nothing (-1: never)', config.number)
+SILENT_UNTIL = ParamSpec('silent_until', NEVER, 'fault injection: sim second from which it '
+                         'publishes again', config.number)
+SETTABLE = {spec.name: spec for spec in (SILENT_FROM, SILENT_UNTIL)}
 
 
 def silence_window(silent_from: float, silent_until: float) -> tuple[float, float] | None:
@@ -52,30 +62,26 @@ class LeaderNode(FormationNode):
     """The virtual leader of a scenario, paced by /clock."""
 
     def __init__(self, **kwargs: Any) -> None:
-        """Read the parameters and create the /clock subscription and the state topic."""
+        """Declare the parameters, create the /clock subscription and the state topic."""
         super().__init__(LEADER_NODE, **kwargs)
         self.default_use_sim_time(True)
-        scn = self.scenario_parameter()
-        self.mode = self.mode_parameter()
+        scn = self.declare_scenario()
+        # the run's mode, as every node of it gets (the leader acts the same in both)
+        self.declare(parameters.MODE)
         self.params = scn.leader
         self.period = scn.scenario.control_period
-        self.period_ns = common.period_ns_of(scn)
-        self.silence = silence_window(
-            to_float('silent_from', self.parameter(
-                'silent_from', NEVER, 'fault injection: sim second from which the leader '
-                'publishes nothing (-1: never)')),
-            to_float('silent_until', self.parameter(
-                'silent_until', NEVER, 'fault injection: sim second from which it publishes '
-                'again')))
+        self.period_ns = period_ns(self.period)
+        self.silence = silence_window(self.declare(SILENT_FROM), self.declare(SILENT_UNTIL))
         self.last_step = -1
         self.published = 0
         self.withheld = 0
-        self._encoder = common.OdometryEncoder(LEADER_CHILD_FRAME)
-        self._pub = self.stream_publisher(common.Odometry, LEADER_TOPIC)
+        self._encoder = codec.OdometryEncoder(LEADER_CHILD_FRAME)
+        self._pub = self.stream_publisher(Odometry, LEADER_TOPIC)
         self.health = health.Health(self, 'leader', self._status)
         self.health.watch(CLOCK_TOPIC)
         self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         if self.silence is not None:
             self.get_logger().warn(f'fault injection: silent from {self.silence[0]} s to '
                                    f'{self.silence[1]} s (sim time)')
@@ -86,11 +92,11 @@ class LeaderNode(FormationNode):
 
     def _on_clock(self, data: bytes) -> None:
         self.health.input(CLOCK_TOPIC)
-        try:
-            k = common.step_of(common.decode_clock(data), self.period_ns)
-        except common.CDR_ERRORS:
+        t_ns = codec.decode_or_none(codec.decode_clock, data)
+        if t_ns is None:
             self.health.drop('malformed', CLOCK_TOPIC)
             return
+        k = step_of(t_ns, self.period_ns)
         if k <= self.last_step:
             return      # a repeat (transient-local history) or a clock that went back
         self.last_step = k
@@ -101,19 +107,20 @@ class LeaderNode(FormationNode):
         self._pub.publish(self._encoder.encode(k * self.period_ns, state))
         self.published += 1
 
-    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        names = {p.name: p.value for p in params}
-        if not {'silent_from', 'silent_until'} & set(names):
-            return SetParametersResult(successful=True)
+    # -- parameters ---------------------------------------------------------------------------
+    def _window_after(self, params: list[Parameter]) -> tuple[float, float] | None:
+        """Return the silence window once ``params`` are set (ConfigError if it is not one)."""
+        changes = parameters.check_changes(SETTABLE, params)
         current = self.silence or (NEVER, NEVER)
-        try:
-            window = silence_window(
-                to_float('silent_from', names.get('silent_from', current[0])),
-                to_float('silent_until', names.get('silent_until', current[1])))
-        except ConfigError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        self.silence = window
-        return SetParametersResult(successful=True)
+        return silence_window(changes.get('silent_from', current[0]),
+                              changes.get('silent_until', current[1]))
+
+    def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        return parameters.verdict(lambda: self._window_after(params))
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        if any(p.name in SETTABLE for p in params):
+            self.silence = self._window_after(params)
 
     def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
         silent = self.last_step >= 0 and self.silent_at(self.last_step * self.period)
@@ -128,7 +135,7 @@ class LeaderNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the leader node; return its exit status."""
-    return common.run_node(LeaderNode, args, LEADER_NODE)
+    return runtime.run_node(LeaderNode, args, LEADER_NODE)
 
 
 if __name__ == '__main__':

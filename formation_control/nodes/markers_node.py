@@ -24,30 +24,35 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import yaml
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from nav_msgs.msg import Odometry
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from formation_control.core import config
 from formation_control.core.angles import yaw_to_quaternion
-from formation_control.core.params import ConfigError, Scenario, scenario_from_dict
-from formation_control.nodes import common
-from formation_control.nodes.common import (
+from formation_control.core.config import ConfigError, parse_yaml
+from formation_control.core.inputs import all_finite
+from formation_control.core.params import Scenario, scenario_from_dict
+from formation_control.ros import codec, runtime
+from formation_control.ros.names import (
     FRAME_ID,
     LEADER_TOPIC,
+    MARKERS_NODE,
+    MARKERS_TOPIC,
     NS_PER_S,
     SCENARIO_TOPIC,
-    FormationNode,
     robot_topic,
-    to_float,
 )
+from formation_control.ros.node import FormationNode
+from formation_control.ros.parameters import ParamSpec
+from formation_control.ros.qos import latest_qos, scenario_qos
 
-MARKERS_NODE = 'markers'
-MARKERS_TOPIC = '/formation/markers'
 #: Default publishing rate [Hz of sim time].
 PUBLISH_RATE_HZ = 10.0
+PUBLISH_RATE = ParamSpec('publish_rate', PUBLISH_RATE_HZ, 'markers per second of sim time '
+                         '(message stamps)', config.positive)
 #: A stamp this much older than the last drawn one means time went back (new run) [ns].
 TIME_JUMP_NS = NS_PER_S
 
@@ -185,10 +190,7 @@ class MarkersNode(FormationNode):
         """Read the parameters; subscribe to the scenario and the leader."""
         super().__init__(MARKERS_NODE, **kwargs)
         self.default_use_sim_time(True)
-        rate = to_float('publish_rate', self.parameter(
-            'publish_rate', PUBLISH_RATE_HZ, 'markers per second of sim time (message stamps)'))
-        if not rate > 0:
-            raise ConfigError('publish_rate', f'must be positive, got {rate}')
+        rate = self.declare(PUBLISH_RATE)
         self.period_ns = max(1, round(NS_PER_S / rate))
         self.scn: Scenario | None = None
         self._scenario_text: str | None = None
@@ -197,14 +199,9 @@ class MarkersNode(FormationNode):
         self.next_publish_ns = 0
         self.published = 0
         self._robot_subscriptions: list[Any] = []
-        latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                            reliability=ReliabilityPolicy.BEST_EFFORT,
-                            durability=DurabilityPolicy.VOLATILE)
-        self._latest_qos = latest
         self._pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
-        self.create_subscription(String, SCENARIO_TOPIC, self._on_scenario,
-                                 common.scenario_qos())
-        self.create_subscription(common.Odometry, LEADER_TOPIC, self._on_leader, latest,
+        self.create_subscription(String, SCENARIO_TOPIC, self._on_scenario, scenario_qos())
+        self.create_subscription(Odometry, LEADER_TOPIC, self._on_leader, latest_qos(),
                                  raw=True)
         self.get_logger().info(f'drawing the formation on {MARKERS_TOPIC} at {rate:g} Hz of '
                                f'sim time once {SCENARIO_TOPIC} arrives')
@@ -213,8 +210,8 @@ class MarkersNode(FormationNode):
         if msg.data == self._scenario_text:
             return
         try:
-            scn = scenario_from_dict(yaml.safe_load(msg.data))
-        except (ConfigError, yaml.YAMLError) as exc:
+            scn = scenario_from_dict(parse_yaml(msg.data, SCENARIO_TOPIC))
+        except ConfigError as exc:
             self.get_logger().error(f'ignoring an invalid {SCENARIO_TOPIC}: {exc}')
             return
         for sub in self._robot_subscriptions:
@@ -224,18 +221,16 @@ class MarkersNode(FormationNode):
         self.next_publish_ns = 0
         self._robot_subscriptions = [
             self.create_subscription(
-                common.Odometry, robot_topic(rid, 'ground_truth'),
-                lambda data, rid=rid: self._on_truth(rid, data), self._latest_qos, raw=True)
+                Odometry, robot_topic(rid, 'ground_truth'),
+                lambda data, rid=rid: self._on_truth(rid, data), latest_qos(), raw=True)
             for rid in scn.robot_ids]
         self.get_logger().info(f'scenario {scn.scenario.name}: {len(scn.robot_ids)} followers')
 
     def _decoded(self, data: bytes) -> tuple[int, Pose2D] | None:
-        try:
-            stamp, values = common.decode_odometry(data)
-        except common.CDR_ERRORS:
+        decoded = codec.decode_or_none(codec.decode_odometry, data)
+        if decoded is None or not all_finite(decoded[1]):
             return None
-        if not common.all_finite(values):
-            return None
+        stamp, values = decoded
         return stamp, tuple(float(v) for v in values[:3])
 
     def _on_leader(self, data: bytes) -> None:
@@ -264,7 +259,7 @@ class MarkersNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the markers node; return its exit status."""
-    return common.run_node(MarkersNode, args, MARKERS_NODE)
+    return runtime.run_node(MarkersNode, args, MARKERS_NODE)
 
 
 if __name__ == '__main__':

@@ -15,27 +15,34 @@ Before step 0 it waits on the ROS graph until every expected endpoint is there (
 :meth:`PlantNode.missing_endpoints`), then runs the scenario's steps (or ``duration``) and
 exits 0, printing a one-line JSON summary on stdout.
 
-Efforts are validated (malformed, non-finite, implausible, out of order, far future, stale:
-dropped and counted by cause). Health on /diagnostics (1 Hz wall): the effort rates per
-follower, deadline misses, the followers no longer waited for (WARN).
+Efforts are validated by the input validator (:mod:`formation_control.core.inputs`:
+malformed, non-finite, implausible, out of order, far future, stale: dropped and counted by
+cause). Health on /diagnostics (1 Hz wall): the effort rates per follower, deadline misses,
+the followers no longer waited for (WARN).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import sys
 import time
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from formation_control import bag
-from formation_control.core import engine, model
+from formation_control.bag import scenario_to_yaml
+from formation_control.core import config, engine, model
 from formation_control.core.angles import wrap, yaw_to_quaternion
-from formation_control.core.params import ConfigError, Scenario
-from formation_control.nodes import common, health
-from formation_control.nodes.common import (
+from formation_control.core.inputs import Dropped, check_input
+from formation_control.core.params import Scenario
+from formation_control.ros import codec, health, parameters, runtime
+from formation_control.ros.names import (
     CLOCK_TOPIC,
     EXIT_GRAPH_TIMEOUT,
     EXIT_OK,
@@ -43,15 +50,34 @@ from formation_control.nodes.common import (
     LEADER_TOPIC,
     PLANT_NODE,
     RECORDER_NODE,
-    FormationNode,
+    SCENARIO_TOPIC,
+    SUMMARY_PREFIX,
     follower_fqn,
+    fqn,
+    period_ns,
+    robot_frame,
     robot_topic,
-    to_bool,
-    to_float,
+    run_topics,
 )
+from formation_control.ros.node import FormationNode
+from formation_control.ros.parameters import ParamSpec
+from formation_control.ros.qos import scenario_qos
 
 #: How often the graph (before step 0) and the follower timeouts are checked [s].
 CHECK_PERIOD_S = 0.02
+
+DURATION = ParamSpec('duration', 0.0, 'simulated time to run [s]; 0: the scenario\'s duration',
+                     config.non_negative)
+WAIT_FOR_RECORDER = ParamSpec('wait_for_recorder', False, 'wait for the recorder\'s '
+                              'subscriptions before step 0', config.boolean)
+WAIT_FOR_CLOCK_SUBSCRIBERS = ParamSpec(
+    'wait_for_clock_subscribers', [''], 'more nodes (fully qualified names: a monitor, a '
+    'test probe) whose /clock subscription is waited for before step 0', config.string_list)
+GRAPH_TIMEOUT = ParamSpec('graph_timeout', 60.0, 'wall seconds to wait for the ROS graph '
+                          'before step 0', config.positive)
+FOLLOWER_TIMEOUT = ParamSpec('follower_timeout', 2.0, 'lockstep: wall seconds after which a '
+                             'silent follower is no longer waited for (its last effort is '
+                             'held)', config.positive)
 
 
 class PlantNode(FormationNode):
@@ -60,33 +86,20 @@ class PlantNode(FormationNode):
     def __init__(self, **kwargs: Any) -> None:
         """Read the parameters, create the topics and start waiting for the graph."""
         super().__init__(PLANT_NODE, **kwargs)
-        scn = self.scenario_parameter()
-        self.mode = self.mode_parameter()
-        duration = to_float('duration', self.parameter(
-            'duration', 0.0, 'simulated time to run [s]; 0: the scenario\'s duration'))
-        if duration < 0:
-            raise ConfigError('duration', f'must be >= 0, got {duration}')
+        scn = self.declare_scenario()
+        self.mode = self.declare(parameters.MODE)
+        duration = self.declare(DURATION)
         if duration > 0:
             scn = scn.replace(scenario=dataclasses.replace(scn.scenario, duration=duration))
-        self.wait_for_recorder = to_bool('wait_for_recorder', self.parameter(
-            'wait_for_recorder', False, 'wait for the recorder\'s subscriptions before step 0'))
-        self.clock_subscribers = common.to_str_list('wait_for_clock_subscribers', self.parameter(
-            'wait_for_clock_subscribers', [''], 'more nodes (fully qualified names: a monitor, '
-            'a test probe) whose /clock subscription is waited for before step 0'))
-        self.clock_subscribers = [n for n in self.clock_subscribers if n]
-        self.graph_timeout = to_float('graph_timeout', self.parameter(
-            'graph_timeout', 60.0, 'wall seconds to wait for the ROS graph before step 0'))
-        self.follower_timeout = to_float('follower_timeout', self.parameter(
-            'follower_timeout', 2.0, 'lockstep: wall seconds after which a silent follower '
-            'is no longer waited for (its last effort is held)'))
-        for name in ('graph_timeout', 'follower_timeout'):
-            if getattr(self, name) <= 0:
-                raise ConfigError(name, f'must be positive, got {getattr(self, name)}')
+        self.wait_for_recorder = self.declare(WAIT_FOR_RECORDER)
+        self.clock_subscribers = [n for n in self.declare(WAIT_FOR_CLOCK_SUBSCRIBERS) if n]
+        self.graph_timeout = self.declare(GRAPH_TIMEOUT)
+        self.follower_timeout = self.declare(FOLLOWER_TIMEOUT)
 
         self.scn: Scenario = scn
         self.ids = scn.robot_ids
         self.period = scn.scenario.control_period
-        self.period_ns = common.period_ns_of(scn)
+        self.period_ns = period_ns(self.period)
         self.steps = scn.steps
         n = len(self.ids)
         self.truth = engine.initial_truth(
@@ -107,21 +120,19 @@ class PlantNode(FormationNode):
         self._tick_timer = None
         self.summary: dict | None = None
 
-        self._pose_encoder = common.PoseEncoder()
-        self._truth_encoders = [common.OdometryEncoder(f'robot_{rid}') for rid in self.ids]
-        self._vector_encoder = common.Vector3Encoder()
+        self._pose_encoder = codec.PoseEncoder()
+        self._truth_encoders = [codec.OdometryEncoder(robot_frame(rid)) for rid in self.ids]
+        self._vector_encoder = codec.Vector3Encoder()
         # the core compiles its integrator on first use: before the graph, not in step 0
         self._integrate()
-        self._clock_pub = self.stream_publisher(common.ClockMsg, CLOCK_TOPIC)
-        self._scenario_pub = self.create_publisher(String, common.SCENARIO_TOPIC,
-                                                   common.scenario_qos())
+        self._clock_pub = self.stream_publisher(ClockMsg, CLOCK_TOPIC)
+        self._scenario_pub = self.create_publisher(String, SCENARIO_TOPIC, scenario_qos())
         self._flush_publishers.append(self._scenario_pub)
-        self._pose_pubs = [self.stream_publisher(common.PoseStamped, robot_topic(i, 'pose'))
+        self._pose_pubs = [self.stream_publisher(PoseStamped, robot_topic(i, 'pose'))
                            for i in self.ids]
-        self._truth_pubs = [self.stream_publisher(common.Odometry,
-                                                  robot_topic(i, 'ground_truth'))
+        self._truth_pubs = [self.stream_publisher(Odometry, robot_topic(i, 'ground_truth'))
                             for i in self.ids]
-        self._disturbance_pubs = [self.stream_publisher(common.Vector3Stamped,
+        self._disturbance_pubs = [self.stream_publisher(Vector3Stamped,
                                                         robot_topic(i, 'disturbance'))
                                   for i in self.ids]
         self.health = health.Health(self, 'plant', self._status)
@@ -131,7 +142,7 @@ class PlantNode(FormationNode):
             self.stream_subscription(JointState, topic,
                                      lambda data, index=index: self._on_effort(index, data))
         # latched: a recorder or a late `ros2 topic echo` still gets the scenario
-        self._scenario_pub.publish(String(data=bag.scenario_to_yaml(scn.to_dict())))
+        self._scenario_pub.publish(String(data=scenario_to_yaml(scn.to_dict())))
         self._check_timer = self.steady_timer(CHECK_PERIOD_S, self._check)
         shown = self.ids if n <= 10 else '[' + ', '.join(map(str, self.ids[:10])) + ', ...]'
         self.get_logger().info(
@@ -164,7 +175,7 @@ class PlantNode(FormationNode):
         for node in self.clock_subscribers:
             want.append(('subscription', CLOCK_TOPIC, node))
         if self.wait_for_recorder:
-            for topic in common.run_topics(scn):
+            for topic in run_topics(scn):
                 want.append(('subscription', topic, recorder))
         return want
 
@@ -177,7 +188,7 @@ class PlantNode(FormationNode):
             if key not in seen:
                 infos = (self.get_subscriptions_info_by_topic(topic) if kind == 'subscription'
                          else self.get_publishers_info_by_topic(topic))
-                seen[key] = {common.fqn(info.node_name, info.node_namespace) for info in infos}
+                seen[key] = {fqn(info.node_name, info.node_namespace) for info in infos}
             if node not in seen[key]:
                 missing.append(f'{kind} of node {node!r} on {topic}')
         return missing
@@ -216,7 +227,7 @@ class PlantNode(FormationNode):
         # the pose a follower decodes equals engine.measure(truth): wrap, then quaternion
         qz, qw = yaw_to_quaternion(wrap(truth[:, 2]))
         disturbance = model.disturbance(self.coeffs, k * self.period)
-        self._clock_pub.publish(common.encode_clock(t_ns))
+        self._clock_pub.publish(codec.encode_clock(t_ns))
         for n in range(len(self.ids)):
             self._pose_pubs[n].publish(self._pose_encoder.encode(
                 t_ns, truth[n, 0], truth[n, 1], qz[n], qw[n]))
@@ -231,36 +242,22 @@ class PlantNode(FormationNode):
                                self.coeffs, self.k * self.period, self.period,
                                self.scn.scenario.plant_substeps)
 
-    def effort_cause(self, n: int, decoded: tuple[int, np.ndarray] | None) -> str | int:
-        """Validate a decoded effort of follower index n: its step, or a drop cause."""
-        if decoded is None:
-            return 'malformed'
-        t_ns, effort = decoded
-        if not common.all_finite(effort):
-            return 'non_finite'
-        if np.abs(effort).max() > common.MAX_ABS_VALUE:
-            return 'out_of_range'
-        k = common.step_of(t_ns, self.period_ns)
-        if k < 0 or k <= self.effort_step[n]:
-            return 'out_of_order'
-        if k > self.k + 1:
-            return 'future_stamp'     # no follower can be ahead of the plant's clock
-        if self.mode == 'lockstep' and k < self.k:
-            return 'stale'            # a follower given up on, late for its step
-        return k
-
     def _on_effort(self, n: int, data: bytes) -> None:
         if self.exit_code is not None:
             return
         topic = self._effort_topics[n]
         self.health.input(topic)
-        decoded = common.decode_or_none(common.decode_wheel_effort, data)
-        checked = self.effort_cause(n, decoded)
-        if isinstance(checked, str):
+        # no follower can be ahead of the plant's clock; in lockstep an effort older than
+        # the current step is from a follower given up on, late for its step
+        verdict = check_input(codec.decode_wheel_effort_input(data, self.period_ns),
+                              newest=int(self.effort_step[n]), reference=self.k,
+                              future_steps=1,
+                              oldest=self.k if self.mode == 'lockstep' else None)
+        if isinstance(verdict, Dropped):
             self.dropped[n] += 1
-            self.health.drop(checked, topic)
+            self.health.drop(verdict.cause, topic)
             return
-        k, effort = checked, decoded[1]
+        k, effort = verdict.step, verdict.values
         if k == self.k:
             self._latencies_ms.append(1e3 * (time.monotonic() - self._step_published_at))
         if self.mode == 'realtime':
@@ -346,7 +343,8 @@ class PlantNode(FormationNode):
             misses = f', deadline misses {summary["deadline_misses"]}'
         self.get_logger().info(f'done: {self.steps} steps, {sim:.3f} s sim in {wall:.3f} s '
                                f'wall (real-time factor {sim / max(wall, 1e-9):.3g}){misses}')
-        common.print_summary(summary)
+        sys.stdout.write(SUMMARY_PREFIX + json.dumps(summary, sort_keys=True) + '\n')
+        sys.stdout.flush()
         if self._tick_timer is not None:
             self._tick_timer.cancel()
         self._check_timer.cancel()
@@ -377,7 +375,7 @@ class PlantNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the plant node; return its exit status."""
-    return common.run_node(PlantNode, args, PLANT_NODE)
+    return runtime.run_node(PlantNode, args, PLANT_NODE)
 
 
 if __name__ == '__main__':

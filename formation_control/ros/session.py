@@ -1,4 +1,4 @@
-"""What the ROS tool commands (record, replay, graph) share: options, environment, rclpy.
+"""The rclpy session of the ROS tool commands (record, replay, graph): options, environment.
 
 Each command is one rclpy node in its own context. Like ``formation-control run``, it
 discovers only this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless ``--network``
@@ -18,10 +18,9 @@ import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from formation_control.core.params import ConfigError
-
-#: Highest ROS_DOMAIN_ID that Fast DDS's port mapping allows.
-MAX_DOMAIN_ID = 232
+from formation_control.core import config
+from formation_control.ros.names import MAX_DOMAIN_ID
+from formation_control.ros.share import FASTDDS_PROFILE, config_file
 
 
 def add_ros_arguments(parser: argparse.ArgumentParser, node_name: str) -> None:
@@ -47,16 +46,14 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
 
 def check_domain_id(domain_id: int | None) -> None:
     """Refuse a domain id outside ``0..MAX_DOMAIN_ID`` (ConfigError)."""
-    if domain_id is not None and not 0 <= domain_id <= MAX_DOMAIN_ID:
-        raise ConfigError('--domain-id', f'must be in 0..{MAX_DOMAIN_ID}, got {domain_id}')
+    if domain_id is not None:
+        config.integer(domain_id, '--domain-id', 0, MAX_DOMAIN_ID)
 
 
 def prepare_environment(network: bool) -> None:
     """Set this process's discovery range and Fast DDS profile, as ``run`` does for its nodes."""
-    from formation_control.orchestrator import fastdds_profile
-
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET' if network else 'LOCALHOST'
-    profile = fastdds_profile()
+    profile = config_file(FASTDDS_PROFILE)
     if not network and profile is not None and 'FASTRTPS_DEFAULT_PROFILES_FILE' not in os.environ:
         os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
 
@@ -71,31 +68,12 @@ def effective_domain_id(domain_id: int | None) -> int:
         return 0
 
 
-def make_executor(context: Any) -> Any:
-    """Return the executor of ``$FORMATION_CONTROL_EXECUTOR`` (as the nodes) on ``context``.
-
-    Driven with ``spin_once(timeout_sec=...)`` only (the EventsExecutor's ``spin()``
-    busy-loops and does not see the stop request).
-    """
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.experimental import EventsExecutor
-
-    from formation_control.nodes.common import EXECUTOR_ENV, EXECUTORS
-
-    kind = os.environ.get(EXECUTOR_ENV) or 'events'
-    if kind not in EXECUTORS:
-        raise ConfigError(EXECUTOR_ENV, f'must be one of {list(EXECUTORS)}, got {kind!r}')
-    if kind == 'events':
-        return EventsExecutor(context=context)
-    return SingleThreadedExecutor(context=context)
-
-
 @contextlib.contextmanager
 def ros_session(args: argparse.Namespace) -> Iterator[tuple[Any, Any]]:
     """Initialise rclpy for one tool node; yield ``(context, stop_request)``; shut down.
 
     ``args`` carries ``domain_id``, ``network`` and ``ros_args`` (may be empty). SIGINT and
-    SIGTERM set the yielded :class:`~formation_control.nodes.common.StopRequest` (a
+    SIGTERM set the yielded :class:`~formation_control.ros.runtime.StopRequest` (a
     second one raises KeyboardInterrupt), so the caller can close what it wrote first.
     """
     check_domain_id(args.domain_id)
@@ -104,7 +82,7 @@ def ros_session(args: argparse.Namespace) -> Iterator[tuple[Any, Any]]:
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
 
-    from formation_control.nodes.common import StopRequest
+    from formation_control.ros.runtime import StopRequest
 
     context = Context()
     init_args = ['formation-control', *getattr(args, 'ros_args', [])]

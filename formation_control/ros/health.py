@@ -12,7 +12,8 @@ Status name ``formation_control: <fully qualified node name>``, hardware id the 
 
 - ``rate_hz:<topic>`` messages per wall second received on an input topic (last period);
 - ``received:<topic>`` messages received on it in total;
-- ``dropped:<cause>`` messages dropped, per cause (:data:`DROP_CAUSES`);
+- ``dropped:<cause>`` messages dropped, per cause
+  (:data:`formation_control.core.inputs.DROP_CAUSES`);
 - ``sim_time_s`` the node's ROS time (sim time with ``use_sim_time``).
 
 Levels: OK; WARN when the node is degraded (a follower cut off from the leader or hearing
@@ -33,9 +34,11 @@ from rclpy.duration import Duration
 from rclpy.impl.rcutils_logger import RcutilsLogger
 from rclpy.logging import get_logger
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-DIAGNOSTICS_TOPIC = '/diagnostics'
+from formation_control.core.inputs import DROP_CAUSES
+from formation_control.ros.names import DIAGNOSTICS_TOPIC
+from formation_control.ros.qos import diagnostics_qos
+
 #: Wall seconds between two diagnostics messages of a node.
 PERIOD_S = 1.0
 #: Minimum wall seconds between two log lines about dropped messages of one cause.
@@ -49,28 +52,7 @@ ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
 LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
 
-#: Why an input message is dropped (never reaching the math):
-#: ``malformed`` (cannot be decoded), ``non_finite`` (NaN or inf), ``out_of_range``
-#: (a magnitude above ``common.MAX_ABS_VALUE``), ``unknown_robot_id`` (frame ids that do not
-#: name the expected source), ``out_of_order`` (a step not after the newest one received
-#: from that source, or negative), ``future_stamp`` (a stamp too far ahead of the node's
-#: sim time), ``stale`` (arrived too late to be used).
-DROP_CAUSES = ('malformed', 'non_finite', 'out_of_range', 'unknown_robot_id', 'out_of_order',
-               'future_stamp', 'stale')
-
 StatusCallback = Callable[[], tuple[bytes, str, list[tuple[str, Any]]]]
-
-
-def diagnostics_qos() -> QoSProfile:
-    """QoS of /diagnostics: reliable, keep last 5, transient local.
-
-    Transient local so that a monitor that joins late still gets each node's last status
-    (a node that refused its configuration has exited by then); it also matches the usual
-    volatile readers (diagnostic_aggregator, rqt_robot_monitor).
-    """
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def status_name(fqn: str) -> str:

@@ -5,7 +5,8 @@ Like ``ros2 bag play``: the CDR bytes of each message go out as they are (rclpy
 message of bag time ``t`` at wall time ``start + (t - t_bag_start) / rate`` on the steady
 clock. Each topic gets a publisher of its recorded type with the QoS its recorded
 publishers offered (``metadata.yaml``; reliable and transient local if any of them was,
-keep last ``max(recorded depth, 100)``), so the subscribers that matched the original
+keep last ``max(recorded depth, 100)``: :func:`~formation_control.ros.qos.replay_qos`), so
+the subscribers that matched the original
 publishers match the replay.
 
 ``--clock`` publishes /clock (rosgraph_msgs/Clock, reliable, transient local: it matches
@@ -25,22 +26,20 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from rosbags.rosbag2 import Reader
 
-from formation_control.core.params import ConfigError
-from formation_control.ros_session import add_ros_arguments, effective_domain_id
+from formation_control.core import config
+from formation_control.core.config import ConfigError
+from formation_control.ros.codec import encode_clock
+from formation_control.ros.names import CLOCK_TOPIC, NS_PER_S
+from formation_control.ros.session import add_ros_arguments, effective_domain_id
 
-CLOCK_TOPIC = '/clock'
-CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
-#: Keep-last depth of a replay publisher unless the bag recorded a deeper one.
-MIN_DEPTH = 100
 #: Longest single wait of the playback loop [s] (how fast a stop request is seen).
 MAX_WAIT_S = 0.1
 #: Wall seconds the reliable publishers wait for acknowledgements at the end.
@@ -50,8 +49,6 @@ WAIT_TIMEOUT_S = 30.0
 
 DEFAULT_NODE_NAME = 'bag_player'
 
-_NS_PER_S = 1_000_000_000
-
 
 def _log(message: str, stream: Any = None) -> None:
     print(f'formation-control replay: {message}', file=stream or sys.stdout, flush=True)
@@ -60,41 +57,9 @@ def _log(message: str, stream: Any = None) -> None:
 # -- pure helpers (no rclpy) ----------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class TopicQos:
-    """The QoS a replay publisher offers: what the recorded publishers offered, merged."""
-
-    reliable: bool = True
-    transient_local: bool = False
-    depth: int = MIN_DEPTH
-
-
-def merged_qos(offered: Iterable[Any]) -> TopicQos:
-    """Merge recorded ``rosbags`` Qos profiles into one that every recorded reader matches.
-
-    Reliable if any recorded publisher was (a reliable writer also serves best-effort
-    readers), transient local likewise, depth the deepest recorded (at least MIN_DEPTH:
-    discovered profiles record depth 0). No profile at all: reliable, volatile.
-    """
-    offered = list(offered)
-    if not offered:
-        return TopicQos()
-    return TopicQos(
-        reliable=any(q.reliability.name == 'RELIABLE' for q in offered),
-        transient_local=any(q.durability.name == 'TRANSIENT_LOCAL' for q in offered),
-        depth=max([MIN_DEPTH, *(int(q.depth) for q in offered)]))
-
-
 def playback_offset(t_ns: int, start_ns: int, rate: float) -> float:
     """Wall seconds after the start of a pass at which a message of bag time ``t_ns`` goes out."""
-    return max(0, t_ns - start_ns) / _NS_PER_S / rate
-
-
-def clock_cdr(t_ns: int) -> bytes:
-    """Serialise a rosgraph_msgs/Clock of time ``t_ns`` (little-endian CDR)."""
-    sec, nanosec = divmod(int(t_ns), _NS_PER_S)
-    return b'\x00\x01\x00\x00' + sec.to_bytes(4, 'little', signed=True) + nanosec.to_bytes(
-        4, 'little')
+    return max(0, t_ns - start_ns) / NS_PER_S / rate
 
 
 def select_connections(connections: Sequence[Any], topics: Sequence[str] | None,
@@ -124,9 +89,10 @@ class Player:
     def __init__(self, node: Any, executor: Any, reader: Reader, connections: Sequence[Any],
                  clock: bool) -> None:
         """Create one publisher per replayed topic (and /clock with ``clock``)."""
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
 
-        from formation_control.nodes import common
+        from formation_control.ros.interfaces import message_class
+        from formation_control.ros.qos import replay_qos, stream_qos
 
         self.node, self.executor, self.reader = node, executor, reader
         self.publishers: dict[int, Any] = {}          # connection id -> publisher
@@ -138,25 +104,18 @@ class Player:
                 self.publishers[conn.id] = self.by_topic[conn.topic]
                 continue
             try:
-                msg_class = common.message_class(conn.msgtype)
+                msg_class = message_class(conn.msgtype)
             except (ImportError, AttributeError) as exc:
                 self.skipped[conn.topic] = f'{conn.msgtype} cannot be imported: {exc}'
                 continue
-            qos = merged_qos(getattr(conn.ext, 'offered_qos_profiles', ()))
-            profile = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=qos.depth,
-                reliability=(ReliabilityPolicy.RELIABLE if qos.reliable
-                             else ReliabilityPolicy.BEST_EFFORT),
-                durability=(DurabilityPolicy.TRANSIENT_LOCAL if qos.transient_local
-                            else DurabilityPolicy.VOLATILE))
-            pub = node.create_publisher(msg_class, conn.topic, profile)
+            qos = replay_qos(getattr(conn.ext, 'offered_qos_profiles', ()))
+            pub = node.create_publisher(msg_class, conn.topic, qos.profile())
             self.publishers[conn.id] = pub
             self.by_topic[conn.topic] = pub
             self.counts[conn.topic] = 0
         self.clock_publisher = None
         if clock:
-            self.clock_publisher = node.create_publisher(common.ClockMsg, CLOCK_TOPIC,
-                                                         common.stream_qos())
+            self.clock_publisher = node.create_publisher(Clock, CLOCK_TOPIC, stream_qos())
         self.clock_count = 0
 
     def all_publishers(self) -> list[tuple[str, Any]]:
@@ -213,7 +172,7 @@ class Player:
             if not self._wait_until(began + playback_offset(t_ns, start_ns, rate), stop):
                 return False
             if self.clock_publisher is not None and (last_clock is None or t_ns > last_clock):
-                self.clock_publisher.publish(clock_cdr(t_ns))
+                self.clock_publisher.publish(encode_clock(t_ns))
                 self.clock_count += 1
                 last_clock = t_ns
             pub = self.publishers.get(conn.id)
@@ -232,7 +191,7 @@ class Player:
             if remaining <= 0:
                 break
             with contextlib.suppress(Exception):
-                pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * _NS_PER_S)))
+                pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * NS_PER_S)))
 
 
 # -- the command ----------------------------------------------------------------------------
@@ -272,12 +231,11 @@ def replay(args: argparse.Namespace) -> int:
     """Replay as ``args`` say; return the exit status (0, or 2 for a bad option or bag)."""
     from rclpy.executors import ExternalShutdownException
 
-    from formation_control.ros_session import make_executor, ros_session
+    from formation_control.ros.runtime import make_executor
+    from formation_control.ros.session import ros_session
 
-    if not args.rate > 0:
-        raise ConfigError('--rate', f'must be positive, got {args.rate}')
-    if not args.wait_timeout > 0:
-        raise ConfigError('--wait-timeout', f'must be positive, got {args.wait_timeout}')
+    config.positive(args.rate, '--rate')
+    config.positive(args.wait_timeout, '--wait-timeout')
     if not (Path(args.bag) / 'metadata.yaml').is_file():
         raise ConfigError(str(args.bag), 'not a rosbag2 bag directory (no metadata.yaml)')
     with Reader(args.bag) as reader:
@@ -287,13 +245,13 @@ def replay(args: argparse.Namespace) -> int:
         with ros_session(args) as (context, stop):
             from rclpy.node import Node
 
-            executor = make_executor(context)
+            executor = make_executor(context=context)
             node = Node(args.node_name, context=context)
             executor.add_node(node)
             player = Player(node, executor, reader, connections, args.clock)
             for topic, why in sorted(player.skipped.items()):
                 _log(f'not replayed: {topic}: {why}', sys.stderr)
-            duration_s = (reader.end_time - reader.start_time) / _NS_PER_S
+            duration_s = (reader.end_time - reader.start_time) / NS_PER_S
             _log(f'replaying {len(player.by_topic)} topics of {args.bag} '
                  f'({duration_s:.3f} s at rate {args.rate:g}'
                  + (', with /clock' if args.clock else '') + (', looping' if args.loop else '')

@@ -18,18 +18,25 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import re
 import sys
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from formation_control.core.params import ConfigError, Scenario, load_scenario
-from formation_control.ros_session import add_ros_arguments, effective_domain_id
+from formation_control.core import config
+from formation_control.core.params import Scenario, load_scenario
+from formation_control.ros.names import (
+    LEADER_NODE,
+    LEADER_TOPIC,
+    estimate_topic,
+    follower_fqn,
+    fqn,
+    parse_robot_topic,
+    robot_id_of_follower,
+)
+from formation_control.ros.session import add_ros_arguments, effective_domain_id
 
-LEADER_TOPIC = '/leader/state'
-LEADER_NODE = '/leader'
 LEADER_SOURCE = 'leader'
 #: Default of ``--timeout`` [s].
 TIMEOUT_S = 10.0
@@ -38,23 +45,16 @@ POLL_PERIOD_S = 0.1
 
 DEFAULT_NODE_NAME = 'graph_check'
 
-_ESTIMATE_RE = re.compile(r'^/robot_(\d+)/leader_estimate$')
-_FOLLOWER_RE = re.compile(r'^/robot_(\d+)/follower$')
-
 #: Cell values of the table.
 OK_YES, OK_NO, EXTRA, MISSING = 'x', '.', 'EXTRA', 'MISSING'
 
 Source = str | int          # 'leader' or the robot id whose estimate is heard
 
 
-def estimate_topic(robot_id: int) -> str:
-    """Topic of follower ``robot_id``'s leader estimate."""
-    return f'/robot_{int(robot_id)}/leader_estimate'
-
-
-def follower_node(robot_id: int) -> str:
-    """Fully qualified name of follower ``robot_id``'s node."""
-    return f'/robot_{int(robot_id)}/follower'
+def _estimate_source(topic: str) -> int | None:
+    """Robot id of a leader-estimate topic, else None."""
+    parsed = parse_robot_topic(topic)
+    return parsed[0] if parsed is not None and parsed[1] == 'leader_estimate' else None
 
 
 def source_topic(source: Source) -> str:
@@ -125,23 +125,23 @@ def compare(scn: Scenario, live: LiveGraph) -> TopologyReport:
     wanted = configured_sources(scn)
     live_ids = set()
     for topic in (*live.subscribers, *live.publishers):
-        match = _ESTIMATE_RE.match(topic)
-        if match:
-            live_ids.add(int(match.group(1)))
+        source = _estimate_source(topic)
+        if source is not None:
+            live_ids.add(source)
     columns: list[Source] = [LEADER_SOURCE, *scn.robot_ids,
                              *sorted(live_ids - set(scn.robot_ids))]
     heard: dict[int, set[Source]] = {}
     others: dict[str, list[Source]] = {}
     for source in columns:
         for node in sorted(live.subscribers.get(source_topic(source), ())):
-            match = _FOLLOWER_RE.match(node)
-            if match:
-                heard.setdefault(int(match.group(1)), set()).add(source)
+            follower = robot_id_of_follower(node)
+            if follower is not None:
+                heard.setdefault(follower, set()).add(source)
             else:
                 others.setdefault(node, []).append(source)
     publishing = {node for nodes in live.publishers.values() for node in nodes}
-    live_followers = {int(m.group(1)) for m in map(_FOLLOWER_RE.match, live.nodes | publishing)
-                      if m}
+    live_followers = {rid for rid in map(robot_id_of_follower, live.nodes | publishing)
+                      if rid is not None}
     row_ids = [*scn.robot_ids, *sorted((set(heard) | live_followers) - set(scn.robot_ids))]
     rows: dict[int, dict[Source, str]] = {}
     row_status: dict[int, str] = {}
@@ -169,7 +169,7 @@ def compare(scn: Scenario, live: LiveGraph) -> TopologyReport:
         topic = source_topic(source)
         found = sorted(live.publishers.get(topic, ()))
         configured = source == LEADER_SOURCE or source in wanted
-        expected = LEADER_NODE if source == LEADER_SOURCE else follower_node(int(source))
+        expected = f'/{LEADER_NODE}' if source == LEADER_SOURCE else follower_fqn(int(source))
         unexpected = [n for n in found if n != expected]
         if not configured:
             status = 'not configured' if found else 'ok'
@@ -189,7 +189,7 @@ def format_report(scn: Scenario, report: TopologyReport) -> str:
     header = ['subscriber', *(source_label(c) for c in report.columns), 'status']
     lines = [header]
     for rid, row in report.rows.items():
-        lines.append([follower_node(rid), *(row[c] for c in report.columns),
+        lines.append([follower_fqn(rid), *(row[c] for c in report.columns),
                       report.row_status[rid]])
     widths = [max(len(line[k]) for line in lines) for k in range(len(header))]
     text = ['  '.join(cell.ljust(w) for cell, w in zip(line, widths, strict=True)).rstrip()
@@ -225,10 +225,10 @@ def read_graph(node: Any, scn: Scenario) -> LiveGraph:
     """Read the endpoints of every leader-estimate topic from an rclpy node's graph."""
     topics = {LEADER_TOPIC, *(estimate_topic(i) for i in scn.robot_ids)}
     topics.update(name for name, _ in node.get_topic_names_and_types()
-                  if _ESTIMATE_RE.match(name))
+                  if _estimate_source(name) is not None)
 
     def names(infos: Iterable) -> set[str]:
-        return {f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos}
+        return {fqn(i.node_name, i.node_namespace) for i in infos}
 
     live = LiveGraph()
     for topic in sorted(topics):
@@ -238,7 +238,7 @@ def read_graph(node: Any, scn: Scenario) -> LiveGraph:
             live.subscribers[topic] = subs
         if pubs:
             live.publishers[topic] = pubs
-    live.nodes = {f'{ns.rstrip("/")}/{name}' for name, ns in node.get_node_names_and_namespaces()}
+    live.nodes = {fqn(name, ns) for name, ns in node.get_node_names_and_namespaces()}
     return live
 
 
@@ -272,14 +272,14 @@ def check(args: argparse.Namespace, out: Any = None) -> int:
     """Print the live topology against ``args.config``; 0 if it matches, else 1."""
     from rclpy.node import Node
 
-    from formation_control.ros_session import make_executor, ros_session
+    from formation_control.ros.runtime import make_executor
+    from formation_control.ros.session import ros_session
 
     out = out or sys.stdout
-    if not args.timeout > 0:
-        raise ConfigError('--timeout', f'must be positive, got {args.timeout}')
+    config.positive(args.timeout, '--timeout')
     scn = load_scenario(Path(args.config))
     with ros_session(args) as (context, stop):
-        executor = make_executor(context)
+        executor = make_executor(context=context)
         node = Node(args.node_name, context=context)
         executor.add_node(node)
         try:

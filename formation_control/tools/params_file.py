@@ -4,10 +4,11 @@ Writes the parameters every node gets from ``formation-control run``, by fully q
 node name (``/plant``, ``/leader``, ``/robot_<id>/follower``, and ``/markers``), each with
 ``ros__parameters``, so that ``ros2 run ... --ros-args --params-file FILE`` and a user's
 own launch file start the nodes with the same values as the orchestrator. The values come
-from the orchestrator's own :func:`formation_control.orchestrator.node_parameters` (the
-function that writes the run's ``params.yaml``) with the same options and defaults as
-``run``; the markers section from :func:`formation_control.nodes.markers_node.
-parameters_of_markers`. The scenario path in it is absolute.
+from :func:`formation_control.tools.run.options.node_parameters` (the function that
+writes the run's ``params.yaml``) with a :class:`~formation_control.tools.run.options.
+RunOptions` of ``run``'s defaults but the mode and duration given; the markers section from
+:func:`formation_control.nodes.markers_node.parameters_of_markers`. The scenario path in it
+is absolute.
 """
 
 from __future__ import annotations
@@ -19,24 +20,17 @@ from typing import Any
 
 import yaml
 
-from formation_control.core.params import ConfigError
+from formation_control.core.config import ConfigError
+from formation_control.ros.names import MARKERS_NODE, MODES
+from formation_control.tools.run.options import RunOptions, prepare
 
 
 def run_parameters(config: str | Path, mode: str = 'lockstep', duration: float | None = None,
                    markers: bool = True) -> dict[str, dict[str, Any]]:
     """Return the params-file mapping of a run of ``config`` (validated; ConfigError)."""
-    from formation_control import orchestrator
-
-    parser = argparse.ArgumentParser()
-    orchestrator.add_run_arguments(parser)
-    argv = ['--config', str(config), '--mode', mode]
-    if duration is not None:
-        argv += ['--duration', repr(float(duration))]
-    run_args = parser.parse_args(argv)          # run's own defaults for everything else
-    scn = orchestrator.load_run_scenario(run_args)
-    params = orchestrator.node_parameters(run_args, scn, None)
+    _, params = prepare(RunOptions(config=Path(config), mode=mode, duration=duration))
     if markers:
-        from formation_control.nodes.markers_node import MARKERS_NODE, parameters_of_markers
+        from formation_control.nodes.markers_node import parameters_of_markers
         params[f'/{MARKERS_NODE}'] = {'ros__parameters': parameters_of_markers()}
     return params
 
@@ -59,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser, default_config: str) -> None:
                         help='scenario YAML (default: the paper scenario)')
     parser.add_argument('--out', type=Path, default=None,
                         help='file to write (default: print to stdout)')
-    parser.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep',
+    parser.add_argument('--mode', choices=MODES, default=MODES[0],
                         help='pacing the nodes are configured for (default: %(default)s)')
     parser.add_argument('--duration', type=float, default=None,
                         help='simulated seconds the plant runs (default: the scenario\'s)')
@@ -67,7 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser, default_config: str) -> None:
 
 def write(args: argparse.Namespace) -> int:
     """Write (or print) the params file of ``args.config``; return 0."""
-    text = params_yaml(args.config, run_parameters(args.config, args.mode, args.duration))
+    params = run_parameters(args.config, args.mode, args.duration)
+    text = params_yaml(args.config, params)
     if args.out is None:
         sys.stdout.write(text)
         return 0
@@ -75,5 +70,5 @@ def write(args: argparse.Namespace) -> int:
         raise ConfigError('--out', f'{args.out} is a directory')
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
-    print(f'formation-control params: wrote {args.out} ({len(yaml.safe_load(text))} nodes)')
+    print(f'formation-control params: wrote {args.out} ({len(params)} nodes)')
     return 0

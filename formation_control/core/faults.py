@@ -1,4 +1,4 @@
-"""Network fault model: per-link drop, delay, noise and partitions (pure numpy, no rclpy).
+"""Network fault model: per-link drop, delay, noise and partitions.
 
 A follower node applies it on the *receiving* side of its inputs: every neighbour's
 ``/robot_j/leader_estimate`` (link ``j>i``) and, for a linked follower, ``/leader/state``
@@ -6,6 +6,8 @@ A follower node applies it on the *receiving* side of its inputs: every neighbou
 function of (seed, sender, receiver, step of the message), drawn from a seeded generator in
 blocks of :data:`BLOCK` steps, so a run is reproducible and a lockstep follower knows in
 advance which message a step will use: a dropped or delayed estimate never makes it wait.
+This module holds the fates (:class:`LinkFates`); what a follower keeps of what arrives and
+which message each step uses is :mod:`formation_control.core.inbox`.
 
 Semantics, the same in lockstep and realtime (DESIGN.md "Time"):
 
@@ -48,9 +50,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from formation_control.core.params import ConfigError, Scenario
+from formation_control.core import config
+from formation_control.core.config import ConfigError
+from formation_control.core.params import Scenario
 
 #: Sender id of the leader in link keys and partitions.
 LEADER = 0
@@ -91,59 +94,23 @@ class Partition:
         return bool(a and b and a[0] != b[0])
 
 
-@dataclass(frozen=True)
-class FaultModel:
-    """The faults of a whole run: per directed link, plus partitions and a seed."""
+class LinkFates:
+    """The fate of every message on one directed link: dropped, delayed, noise added.
 
-    seed: int
-    period: float
-    links: dict[tuple[int, int], LinkFaults]   # (sender, receiver) -> faults; absent: none
-    partitions: tuple[Partition, ...] = ()
-
-    @staticmethod
-    def none(period: float, seed: int = 0) -> FaultModel:
-        """Return the model of a run without faults."""
-        return FaultModel(seed=seed, period=period, links={})
-
-    def link(self, sender: int, receiver: int, lag: int) -> Link:
-        """Return the receiving end of link ``sender > receiver`` (``LEADER`` = the leader)."""
-        faults = self.links.get((sender, receiver), LinkFaults())
-        windows = []
-        for p in self.partitions:
-            if p.cuts(sender, receiver):
-                # a message of step m is sent at m T: cut for start <= m T < end
-                windows.append((math.ceil(p.start / self.period - 1e-9),
-                                math.ceil(p.end / self.period - 1e-9)))
-        return Link(faults, (self.seed, sender, receiver), lag, tuple(windows))
-
-    @property
-    def active(self) -> bool:
-        """Whether any link has a fault or any partition is configured."""
-        return bool(self.partitions) or any(f.active for f in self.links.values())
-
-
-class Link:
-    """Receiving end of one directed link: the messages held and their fates.
-
-    ``receive`` keeps a message unless the model drops it; ``wanted`` says which message
-    step k must use (lockstep: wait for it if it has not arrived); ``take`` returns the
-    newest usable one that has arrived (realtime, or a neighbour no longer waited for).
+    A pure function of (seed, sender, receiver, step of the message): the same questions
+    get the same answers in any order, in any process.
     """
 
-    def __init__(self, faults: LinkFaults, key: tuple[int, int, int], lag: int,
+    def __init__(self, faults: LinkFaults, key: tuple[int, int, int],
                  cut: tuple[tuple[int, int], ...] = ()) -> None:
-        """Set up a link with its faults, RNG key (seed, sender, receiver), lag and cuts."""
+        """Set up the fates of a link: its faults, RNG key (seed, sender, receiver), cuts."""
         self.faults = faults
         self.key = key
-        self.lag = lag
         self.cut = cut
+        #: Nothing ever happens on this link (every message kept, no delay, no noise).
         self.trivial = not faults.active and not cut
         self._blocks: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        self._held: dict[int, tuple[np.ndarray, float]] = {}
-        self.newest = -1          # newest step received (kept or dropped)
-        self.injected = 0         # messages dropped by the model
 
-    # -- fates ---------------------------------------------------------------------------
     def _block(self, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         block = self._blocks.get(b)
         if block is None:
@@ -170,16 +137,15 @@ class Link:
             return False
         return bool(self._block(m // BLOCK)[0][m % BLOCK])
 
-    def usable_from(self, m: int) -> int | None:
-        """First receiver step that may use the message of step m (None: dropped)."""
+    def delay(self, m: int) -> int | None:
+        """Extra steps before the message of step m may be used (None: dropped)."""
         if self.trivial:
-            return m + self.lag
+            return 0
         if self.dropped(m):
             return None
-        delay = 0
         if self.faults.delay_steps or self.faults.jitter_steps:
-            delay = int(self._block(m // BLOCK)[1][m % BLOCK])
-        return m + self.lag + delay
+            return int(self._block(m // BLOCK)[1][m % BLOCK])
+        return 0
 
     def noise(self, m: int) -> np.ndarray | None:
         """Noise added to the message of step m (None: no noise on this link)."""
@@ -187,101 +153,62 @@ class Link:
             return None
         return self._block(m // BLOCK)[2][m % BLOCK]
 
-    # -- messages ------------------------------------------------------------------------
-    def receive(self, m: int, value: np.ndarray, info: float = 0.0) -> bool:
-        """Hold the message of step m unless the model drops it; return whether kept."""
-        self.newest = max(self.newest, m)
-        if self.dropped(m):
-            self.injected += 1
-            return False
-        self._held[m] = (value, info)
-        return True
 
-    def wanted(self, k: int, max_age: int) -> int | None:
-        """Step of the message step k uses: the newest usable one at most ``max_age`` old.
+@dataclass(frozen=True)
+class FaultModel:
+    """The faults of a whole run: per directed link, plus partitions and a seed."""
 
-        A pure function of the model (whether it has arrived or not); None if there is no
-        such message (all dropped or delayed beyond ``max_age``, or k < lag).
-        """
-        newest = k - self.lag
-        if self.trivial:
-            return newest if newest >= 0 else None
-        for m in range(newest, max(k - max_age, 0) - 1, -1):
-            first = self.usable_from(m)
-            if first is not None and first <= k:
-                return m
-        return None
+    seed: int
+    period: float
+    links: dict[tuple[int, int], LinkFaults]   # (sender, receiver) -> faults; absent: none
+    partitions: tuple[Partition, ...] = ()
 
-    def get(self, m: int) -> tuple[np.ndarray, float] | None:
-        """Value (noise added) and information age of the held message of step m."""
-        held = self._held.get(m)
-        if held is None:
-            return None
-        value, info = held
-        noise = self.noise(m)
-        return (value if noise is None else value + noise), info
+    @staticmethod
+    def none(period: float, seed: int = 0) -> FaultModel:
+        """Return the model of a run without faults."""
+        return FaultModel(seed=seed, period=period, links={})
 
-    def take(self, k: int, max_age: int) -> tuple[int, np.ndarray, float] | None:
-        """Newest held message usable at step k and at most ``max_age`` steps old."""
-        for m in sorted(self._held, reverse=True):
-            if k - m > max_age:
-                break
-            first = self.usable_from(m)
-            if first is not None and first <= k:
-                value, info = self.get(m)
-                return m, value, info
-        return None
+    def fates(self, sender: int, receiver: int) -> LinkFates:
+        """Return the fates of link ``sender > receiver`` (``LEADER`` = the leader)."""
+        faults = self.links.get((sender, receiver), LinkFaults())
+        windows = []
+        for p in self.partitions:
+            if p.cuts(sender, receiver):
+                # a message of step m is sent at m T: cut for start <= m T < end
+                windows.append((math.ceil(p.start / self.period - 1e-9),
+                                math.ceil(p.end / self.period - 1e-9)))
+        return LinkFates(faults, (self.seed, sender, receiver), tuple(windows))
 
-    def prune(self, k: int, max_age: int) -> None:
-        """Forget messages too old to be used at step k or later."""
-        for m in [m for m in self._held if k - m > max_age]:
-            del self._held[m]
-
-    def held(self, m: int) -> bool:
-        """Whether the message of step m has arrived (and was not dropped)."""
-        return m in self._held
+    @property
+    def active(self) -> bool:
+        """Whether any link has a fault or any partition is configured."""
+        return bool(self.partitions) or any(f.active for f in self.links.values())
 
 
 # -- loading -------------------------------------------------------------------------------
 
 _LINK_KEYS = {f.name for f in dataclasses.fields(LinkFaults)} | {'delay_s'}
 _TOP_KEYS = {'seed', 'default', 'leader', 'links', 'partitions'}
-
-
-def _number(value: Any, key: str, lo: float = 0.0, hi: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(key, f'expected a number, got {value!r}')
-    if not math.isfinite(value) or not lo <= value <= hi:
-        bound = f'in [{lo}, {hi}]' if math.isfinite(hi) else f'>= {lo}'
-        raise ConfigError(key, f'must be finite and {bound}, got {value!r}')
-    return float(value)
-
-
-def _integer(value: Any, key: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ConfigError(key, f'expected an integer >= 0, got {value!r}')
-    return int(value)
+_PARTITION_KEYS = ('start', 'end', 'groups')
 
 
 def _link_fields(data: Any, key: str, period: float, leader: bool) -> dict[str, Any]:
-    if not isinstance(data, dict):
-        raise ConfigError(key, f'expected a mapping of {sorted(_LINK_KEYS)}, got {data!r}')
+    config.mapping(data, key, f'a mapping of {sorted(_LINK_KEYS)}')
+    config.known_keys(data, _LINK_KEYS, key)
     out: dict[str, Any] = {}
     for name, value in data.items():
         sub = f'{key}.{name}'
-        if name not in _LINK_KEYS:
-            raise ConfigError(sub, f'unknown key; allowed keys are {sorted(_LINK_KEYS)}')
         if leader and name in ('delay_steps', 'delay_s', 'jitter_steps'):
             raise ConfigError(sub, 'a leader link has no delay: the leader\'s state of step '
                               'k is used at step k or not at all (use drop)')
         if name == 'drop':
-            out['drop'] = _number(value, sub, 0.0, 1.0)
+            out['drop'] = config.number(value, sub, 0.0, 1.0)
         elif name == 'noise_std':
-            out['noise_std'] = _number(value, sub)
+            out['noise_std'] = config.non_negative(value, sub)
         elif name == 'delay_s':
-            out['delay_steps'] = int(round(_number(value, sub) / period))
+            out['delay_steps'] = int(round(config.non_negative(value, sub) / period))
         else:
-            out[name] = _integer(value, sub)
+            out[name] = config.integer(value, sub, minimum=0)
     if 'delay_s' in data and 'delay_steps' in data:
         raise ConfigError(f'{key}.delay_s', 'give delay_steps or delay_s, not both')
     return out
@@ -309,20 +236,39 @@ def _member(value: Any, key: str, ids: list[int]) -> int:
     return value
 
 
+def _partition(part: Any, key: str, ids: list[int]) -> Partition:
+    config.mapping(part, key, 'a mapping with start, end, groups')
+    config.known_keys(part, _PARTITION_KEYS, key)
+    config.required_keys(part, _PARTITION_KEYS, key)
+    start = config.non_negative(part['start'], f'{key}.start')
+    end = config.non_negative(part['end'], f'{key}.end')
+    if end <= start:
+        raise ConfigError(f'{key}.end', f'must be after start ({start}), got {end}')
+    groups = part['groups']
+    if not isinstance(groups, list) or len(groups) < 2 or \
+            not all(isinstance(g, list) and g for g in groups):
+        raise ConfigError(f'{key}.groups', 'expected at least two non-empty lists of ids')
+    seen: set[int] = set()
+    members = []
+    for g, group in enumerate(groups):
+        ms = frozenset(_member(v, f'{key}.groups[{g}]', ids) for v in group)
+        if ms & seen:
+            raise ConfigError(f'{key}.groups[{g}]', 'an id is in more than one group')
+        seen |= ms
+        members.append(ms)
+    return Partition(start, end, tuple(members))
+
+
 def fault_model_from_dict(data: Any, scn: Scenario) -> FaultModel:
     """Build and validate a fault model for ``scn`` from plain data (ConfigError if bad)."""
     period = scn.scenario.control_period
     if data is None:
         data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(PREFIX, f'expected a mapping, got {type(data).__name__}')
-    for name in data:
-        if name not in _TOP_KEYS:
-            raise ConfigError(f'{PREFIX}.{name}',
-                              f'unknown key; allowed keys are {sorted(_TOP_KEYS)}')
+    config.mapping(data, PREFIX)
+    config.known_keys(data, _TOP_KEYS, PREFIX)
     seed = scn.scenario.seed
     if 'seed' in data:
-        seed = _integer(data['seed'], f'{PREFIX}.seed')
+        seed = config.integer(data['seed'], f'{PREFIX}.seed', minimum=0)
     ids = scn.robot_ids
     default = _link_fields(data.get('default', {}), f'{PREFIX}.default', period, False)
     leader = _link_fields(data.get('leader', {}), f'{PREFIX}.leader', period, True)
@@ -332,9 +278,8 @@ def fault_model_from_dict(data: Any, scn: Scenario) -> FaultModel:
             fields[(j, i)] = dict(default)
         if scn.follower(i).leader_link > 0:
             fields[(LEADER, i)] = dict(leader)
-    links = data.get('links', {})
-    if not isinstance(links, dict):
-        raise ConfigError(f'{PREFIX}.links', 'expected a mapping "sender>receiver": {...}')
+    links = config.mapping(data.get('links', {}), f'{PREFIX}.links',
+                           'a mapping "sender>receiver": {...}')
     for name, values in links.items():
         key = f'{PREFIX}.links.{name}'
         text = str(name)
@@ -357,52 +302,16 @@ def fault_model_from_dict(data: Any, scn: Scenario) -> FaultModel:
                 raise ConfigError(key, f'{sender}>{receiver}: {what}')
             fields[(sender, receiver)].update(
                 _link_fields(values, key, period, sender == LEADER))
-    partitions = []
     raw_parts = data.get('partitions', [])
     if not isinstance(raw_parts, list):
         raise ConfigError(f'{PREFIX}.partitions', 'expected a list of {start, end, groups}')
-    for n, part in enumerate(raw_parts):
-        key = f'{PREFIX}.partitions[{n}]'
-        if not isinstance(part, dict):
-            raise ConfigError(key, 'expected a mapping with start, end, groups')
-        for name in part:
-            if name not in ('start', 'end', 'groups'):
-                raise ConfigError(f'{key}.{name}',
-                                  "unknown key; allowed keys are ['end', 'groups', 'start']")
-        for name in ('start', 'end', 'groups'):
-            if name not in part:
-                raise ConfigError(f'{key}.{name}', 'missing required key')
-        start = _number(part['start'], f'{key}.start')
-        end = _number(part['end'], f'{key}.end')
-        if end <= start:
-            raise ConfigError(f'{key}.end', f'must be after start ({start}), got {end}')
-        groups = part['groups']
-        if not isinstance(groups, list) or len(groups) < 2 or \
-                not all(isinstance(g, list) and g for g in groups):
-            raise ConfigError(f'{key}.groups', 'expected at least two non-empty lists of ids')
-        seen: set[int] = set()
-        members = []
-        for g, group in enumerate(groups):
-            ms = frozenset(_member(v, f'{key}.groups[{g}]', ids) for v in group)
-            if ms & seen:
-                raise ConfigError(f'{key}.groups[{g}]', 'an id is in more than one group')
-            seen |= ms
-            members.append(ms)
-        partitions.append(Partition(start, end, tuple(members)))
+    partitions = tuple(_partition(part, f'{PREFIX}.partitions[{n}]', ids)
+                       for n, part in enumerate(raw_parts))
     return FaultModel(seed=seed, period=period,
                       links={edge: LinkFaults(**f) for edge, f in fields.items()},
-                      partitions=tuple(partitions))
+                      partitions=partitions)
 
 
 def load_faults(path: str | Path, scn: Scenario) -> FaultModel:
     """Load and validate a fault file for ``scn`` (ConfigError naming the key if bad)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f'--faults {path}', f'cannot read: {exc.strerror}') from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'--faults {path}', f'not valid YAML: {exc}') from None
-    return fault_model_from_dict(data, scn)
+    return fault_model_from_dict(config.load_yaml_file(path, f'--faults {path}'), scn)

@@ -1,0 +1,393 @@
+"""A follower's inbox: what it holds of each input, and which message each step uses.
+
+One set of rules, used by the follower node (:class:`Inbox`, one robot, messages arriving
+over DDS in any order) and by the in-process engine (:class:`TeamInbox`, every robot at
+once, nothing lost). Sources of follower i: its own measured pose, the leader's state if
+a_i0 > 0 (source :data:`LEADER`; lag 0: step k uses the state of step k) and the leader
+estimate of each graph neighbour j (lag 1: step k uses E_j[k-1]). With a fault model
+(:mod:`formation_control.core.faults`) a message may be dropped or delayed; the model is a
+pure function of the message, so which message a step uses is known in advance.
+
+- lockstep (:meth:`Inbox.lockstep_inputs`): step k is computed exactly when pose k, the
+  leader's state k (if linked and the model lets it through) and the estimate each
+  neighbour's link names (:meth:`Link.wanted`) are held; what is missing is *awaited*. A
+  source given up on (:meth:`Inbox.give_up`, after the node's wall-clock timeout) is no
+  longer awaited: its newest usable message is used, or it is left out, until it is
+  heard again.
+- realtime (:meth:`Inbox.realtime_inputs`): step k is computed on pose k with the newest
+  usable message of each source not older than ``max_age`` steps (``stale_after``).
+- staleness: a message older than ``max_age`` steps before the last step is dropped on
+  arrival (``stale``, :mod:`formation_control.core.inputs`).
+- information age (:func:`information_age`): the sim seconds since the follower's estimate
+  was last tied to the leader's state: 0 when it heard the leader this step, else the
+  smallest of its neighbours' ages plus the age of their message, else its previous age
+  plus the time since its previous step. It travels with the published estimate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from formation_control.core import graph
+from formation_control.core.faults import LEADER, FaultModel, LinkFates, LinkFaults
+from formation_control.core.inputs import Accepted, Dropped, Incoming, check_input
+from formation_control.core.params import Scenario
+
+#: Default sim seconds after which a leader state or neighbour estimate is too old to use.
+STALE_AFTER_S = 0.5
+#: Default sim seconds without information from the leader after which a follower is
+#: *cut off* (it reports itself degraded).
+CUTOFF_AFTER_S = 0.5
+
+
+def max_age_steps(stale_after: float, period: float) -> int:
+    """``stale_after`` in control steps (at least 1): the oldest message still used."""
+    return max(1, int(round(stale_after / period)))
+
+
+def information_age(previous: np.ndarray | float, elapsed: float,
+                    leader_heard: np.ndarray | bool, neighbour_info: np.ndarray,
+                    neighbour_age: np.ndarray | float, heard: np.ndarray) -> np.ndarray:
+    """Information age of the estimate published at this step, element-wise over robots.
+
+    ``previous`` (...,) the age published at the previous step, ``elapsed`` sim seconds
+    since it; ``leader_heard`` (...,) whether this step used the leader's state;
+    ``neighbour_info`` (..., D) the ages the neighbours' messages carried, ``neighbour_age``
+    (..., D) or scalar how old those messages are [s], ``heard`` (..., D) which were used.
+    """
+    through = np.where(heard, neighbour_info + neighbour_age, np.inf).min(axis=-1,
+                                                                           initial=np.inf)
+    tied = np.where(leader_heard, 0.0, through)
+    return np.where(np.isfinite(tied), tied, previous + elapsed)
+
+
+class Link:
+    """Receiving end of one directed link: the messages held and which one a step uses."""
+
+    def __init__(self, fates: LinkFates, lag: int) -> None:
+        """Set up a link with the fates of its messages and its lag (1: neighbours, 0: leader)."""
+        self.fates = fates
+        self.lag = lag
+        self.trivial = fates.trivial
+        self._held: dict[int, tuple[np.ndarray, float]] = {}
+        self.newest = -1          # newest step received (kept, dropped by the model, stale)
+        self.injected = 0         # messages dropped by the fault model
+
+    @staticmethod
+    def fault_free(lag: int) -> Link:
+        """Return a link on which nothing is lost, delayed or changed."""
+        return Link(LinkFates(LinkFaults(), (0, 0, 0)), lag)
+
+    def usable_from(self, m: int) -> int | None:
+        """First receiver step that may use the message of step m (None: dropped)."""
+        delay = self.fates.delay(m)
+        return None if delay is None else m + self.lag + delay
+
+    def receive(self, m: int, value: np.ndarray, info: float = 0.0) -> bool:
+        """Hold the message of step m unless the model drops it; return whether kept."""
+        self.newest = max(self.newest, m)
+        if self.fates.dropped(m):
+            self.injected += 1
+            return False
+        self._held[m] = (value, info)
+        return True
+
+    def wanted(self, k: int, max_age: int) -> int | None:
+        """Step of the message step k uses: the newest usable one at most ``max_age`` old.
+
+        A pure function of the model (whether it has arrived or not); None if there is no
+        such message (all dropped or delayed beyond ``max_age``, or k < lag).
+        """
+        newest = k - self.lag
+        if self.trivial:
+            return newest if newest >= 0 else None
+        for m in range(newest, max(k - max_age, 0) - 1, -1):
+            first = self.usable_from(m)
+            if first is not None and first <= k:
+                return m
+        return None
+
+    def get(self, m: int) -> tuple[np.ndarray, float] | None:
+        """Value (noise added) and information age of the held message of step m."""
+        held = self._held.get(m)
+        if held is None:
+            return None
+        value, info = held
+        noise = self.fates.noise(m)
+        return (value if noise is None else value + noise), info
+
+    def take(self, k: int, max_age: int) -> tuple[int, np.ndarray, float] | None:
+        """Newest held message usable at step k and at most ``max_age`` steps old."""
+        for m in sorted(self._held, reverse=True):
+            if k - m > max_age:
+                break
+            first = self.usable_from(m)
+            if first is not None and first <= k:
+                got = self.get(m)
+                assert got is not None
+                return m, got[0], got[1]
+        return None
+
+    def prune(self, k: int, max_age: int) -> None:
+        """Forget messages too old to be used at step k or later."""
+        for m in [m for m in self._held if k - m > max_age]:
+            del self._held[m]
+
+    def held(self, m: int) -> bool:
+        """Whether the message of step m has arrived (and was not dropped)."""
+        return m in self._held
+
+
+class Heard(NamedTuple):
+    """A neighbour's estimate used at a step: its value, its step, its information age."""
+
+    value: np.ndarray
+    step: int
+    info: float
+
+
+class Selection(NamedTuple):
+    """The inputs of one step, and (lockstep) the sources it still waits for."""
+
+    pose: np.ndarray
+    leader: np.ndarray | None
+    heard: dict[int, Heard]
+    awaited: list[int]            # source ids (LEADER = the leader)
+
+
+class Inbox:
+    """One follower's inputs: its pose, the leader's state, its neighbours' estimates.
+
+    ``frame`` and ``child`` are the frame ids every leader state and estimate must carry
+    (``child`` also for no other input; a pose needs ``frame`` only).
+    """
+
+    def __init__(self, model: FaultModel, robot_id: int, neighbour_ids: Sequence[int],
+                 linked: bool, period: float, lockstep: bool, frame: str, child: str,
+                 stale_after: float = STALE_AFTER_S) -> None:
+        """Set up the links of follower ``robot_id`` (``linked``: it hears the leader)."""
+        self.period = period
+        self.lockstep = lockstep
+        self.frame, self.child = frame, child
+        self.stale_after = stale_after
+        self.neighbours = {j: Link(model.fates(j, robot_id), lag=1) for j in neighbour_ids}
+        self.leader = Link(model.fates(LEADER, robot_id), lag=0) if linked else None
+        self.poses: dict[int, np.ndarray] = {}      # lockstep: poses not yet used
+        self.newest_pose = -1
+        self.last_step = -1
+        self.silent: set[int] = set()       # lockstep: sources given up on (LEADER too)
+        self.left_out: dict[int, int] = {}  # source -> steps computed without it
+        self.info_age = 0.0                 # of the estimate published at the last step
+
+    @property
+    def max_age(self) -> int:
+        """``stale_after`` in steps: the oldest estimate (and leader state) still used."""
+        return max_age_steps(self.stale_after, self.period)
+
+    def links(self) -> list[tuple[int, Link]]:
+        """Every source with its link: the leader's first (if linked), then the neighbours'."""
+        first = [(LEADER, self.leader)] if self.leader is not None else []
+        return first + list(self.neighbours.items())
+
+    def link(self, source: int) -> Link:
+        """Return the link of a source (``LEADER`` or a neighbour id)."""
+        link = self.leader if source == LEADER else self.neighbours.get(source)
+        if link is None:
+            raise KeyError(f'no input from source {source}')
+        return link
+
+    # -- arrivals ---------------------------------------------------------------------------
+    def offer_pose(self, message: Incoming | None, reference: int, future_steps: int
+                   ) -> Accepted | Dropped:
+        """Validate a measured pose; hold it (lockstep) or just note it (realtime)."""
+        verdict = check_input(message, newest=max(self.newest_pose, self.last_step),
+                              reference=reference, future_steps=future_steps,
+                              frame=self.frame)
+        if isinstance(verdict, Accepted):
+            self.newest_pose = verdict.step
+            if self.lockstep:
+                self.poses[verdict.step] = verdict.values
+        return verdict
+
+    def offer(self, source: int, message: Incoming | None, reference: int, future_steps: int
+              ) -> Accepted | Dropped:
+        """Validate a leader state or neighbour estimate and hold it (model permitting)."""
+        link = self.link(source)
+        verdict = check_input(message, newest=link.newest, reference=reference,
+                              future_steps=future_steps, frame=self.frame, child=self.child,
+                              oldest=self.last_step - self.max_age)
+        if isinstance(verdict, Accepted):
+            # a leader state carries no information age: it *is* the leader's
+            link.receive(verdict.step, verdict.values,
+                         0.0 if source == LEADER else verdict.info)
+        elif verdict.cause == 'stale' and verdict.step is not None:
+            link.newest = verdict.step
+        return verdict
+
+    def heard_again(self, source: int) -> bool:
+        """Stop treating a source as given up on; return whether it was."""
+        if source in self.silent:
+            self.silent.discard(source)
+            return True
+        return False
+
+    # -- which messages a step uses ----------------------------------------------------------
+    def lockstep_inputs(self, k: int) -> Selection | None:
+        """Return the inputs of step k and what is still awaited; None without pose k."""
+        pose = self.poses.get(k)
+        if pose is None:
+            return None
+        awaited = []
+        leader = None
+        if self.leader is not None and self.leader.wanted(k, 0) == k:
+            got = self.leader.get(k)
+            if got is not None:
+                leader = got[0]
+            elif LEADER not in self.silent:
+                awaited.append(LEADER)
+        heard: dict[int, Heard] = {}
+        for j, link in self.neighbours.items():
+            m = link.wanted(k, self.max_age)
+            if m is None:
+                continue                  # the model lets nothing through: left out
+            held = link.get(m)
+            if held is not None:
+                heard[j] = Heard(held[0], m, held[1])
+            elif j in self.silent:
+                newest = link.take(k, self.max_age)
+                if newest is not None:
+                    heard[j] = Heard(newest[1], newest[0], newest[2])
+            else:
+                awaited.append(j)
+        return Selection(pose, leader, heard, awaited)
+
+    def realtime_inputs(self, k: int, pose: np.ndarray) -> Selection:
+        """Return the inputs of step k: the newest usable message of each source."""
+        leader = None
+        if self.leader is not None:
+            newest = self.leader.take(k, self.max_age)
+            if newest is not None:
+                leader = newest[1]
+        heard = {}
+        for j, link in self.neighbours.items():
+            got = link.take(k, self.max_age)
+            if got is not None:
+                heard[j] = Heard(got[1], got[0], got[2])
+        return Selection(pose, leader, heard, [])
+
+    def give_up(self, sources: Iterable[int]) -> None:
+        """Stop waiting for these sources (lockstep) until they are heard again."""
+        self.silent.update(sources)
+
+    def commit(self, k: int, selection: Selection) -> dict[int, float]:
+        """Record that step k runs on ``selection``; return each used estimate's age [s].
+
+        Updates the information age, the left-out counts, and forgets what no later step
+        can use.
+        """
+        gap = k - self.last_step if self.last_step >= 0 else 1
+        ages = {j: (k - h.step) * self.period for j, h in selection.heard.items()}
+        ids = list(selection.heard)
+        self.info_age = float(information_age(
+            self.info_age, gap * self.period, selection.leader is not None,
+            np.array([selection.heard[j].info for j in ids]),
+            np.array([ages[j] for j in ids]), np.ones(len(ids), dtype=bool)))
+        missing = [j for j in self.neighbours if j not in selection.heard]
+        if self.leader is not None and selection.leader is None:
+            missing.insert(0, LEADER)
+        for source in missing:
+            self.left_out[source] = self.left_out.get(source, 0) + 1
+        self.last_step = k
+        for _, link in self.links():
+            link.prune(k, self.max_age)
+        for step in [s for s in self.poses if s <= k]:
+            del self.poses[step]
+        return ages
+
+    # -- state, for health ------------------------------------------------------------------
+    def source_age(self, link: Link) -> float | None:
+        """Sim seconds between the last step and the newest message of a link (None: none)."""
+        if link.newest < 0:
+            return None
+        return max(self.last_step - link.newest, 0) * self.period
+
+    def silence(self) -> tuple[list[int], bool]:
+        """Return the silent neighbours and whether the leader is silent (linked only).
+
+        Lockstep: those given up on. Realtime: those with nothing recent enough for the
+        last step.
+        """
+        if self.lockstep:
+            return (sorted(j for j in self.silent if j != LEADER),
+                    self.leader is not None and LEADER in self.silent)
+        return (sorted(j for j, link in self.neighbours.items() if self._stale(link)),
+                self.leader is not None and self._stale(self.leader))
+
+    def _stale(self, link: Link) -> bool:
+        if self.last_step < self.max_age:
+            return False                      # the run has only just started
+        age = self.source_age(link)
+        return age is None or age > self.stale_after
+
+
+class TeamSelection(NamedTuple):
+    """Inputs of one step for every follower at once (arrays over the follower axis N)."""
+
+    neighbours: np.ndarray        # (..., N, D, 5) the estimates used (D: graph degree)
+    weights: np.ndarray           # (N, D) a_ij of those used, 0 for the others
+    ages: float | np.ndarray      # how old they are [s]
+    leader_gain: np.ndarray       # (N,) a_i0 where the leader's state is used, else 0
+    step: int | None              # step of the neighbours' estimates (None: none used)
+
+
+class TeamInbox:
+    """Every follower's inbox at once, for the in-process engine, where nothing is lost.
+
+    Step k of follower i uses what :meth:`Link.wanted` of a fault-free link names: the
+    leader's state of step k (if a_i0 > 0) and each neighbour's estimate of step k - 1,
+    carried forward by its age; the information age follows :func:`information_age`.
+    Arrays may have leading axes before the follower axis (a batch of scenarios).
+    """
+
+    def __init__(self, scn: Scenario, stale_after: float = STALE_AFTER_S) -> None:
+        """Set up the inboxes of every follower of ``scn``."""
+        self.period = scn.scenario.control_period
+        self.max_age = max_age_steps(stale_after, self.period)
+        self.index, self.weight = graph.neighbour_table(scn.adjacency)
+        self.links = scn.leader_links
+        self._neighbour_rule = Link.fault_free(lag=1)
+        self._leader_rule = Link.fault_free(lag=0)
+        self._published: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._no_neighbours = np.zeros_like(self.weight)
+        self.last_step = -1
+        self.info_age: np.ndarray | float = 0.0
+
+    def inputs(self, k: int, shape: tuple[int, ...] = ()) -> TeamSelection:
+        """Return the inputs of step k; ``shape``: the leading axes of the arrays."""
+        m = self._neighbour_rule.wanted(k, self.max_age)
+        leader = self.links if self._leader_rule.wanted(k, 0) == k else 0.0 * self.links
+        if m is None:
+            n, d = self.weight.shape
+            return TeamSelection(np.zeros(shape + (n, d, 5)), self._no_neighbours,
+                                 self.period, leader, None)
+        estimates, _ = self._published[m]
+        return TeamSelection(estimates[..., self.index, :], self.weight, (k - m) * self.period,
+                             leader, m)
+
+    def commit(self, k: int, selection: TeamSelection, published: np.ndarray) -> np.ndarray:
+        """Record the estimates published at step k; return their information ages."""
+        gap = k - self.last_step if self.last_step >= 0 else 1
+        if selection.step is None:
+            info_heard = np.zeros(self.weight.shape)
+        else:
+            info_heard = self._published[selection.step][1][..., self.index]
+        info = information_age(self.info_age, gap * self.period, selection.leader_gain > 0,
+                               info_heard, selection.ages, selection.weights > 0)
+        self._published[k] = (published, info)
+        for step in [s for s in self._published if k - s > self.max_age]:
+            del self._published[step]
+        self.last_step, self.info_age = k, info
+        return info

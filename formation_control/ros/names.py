@@ -1,0 +1,176 @@
+"""Names and constants of the ROS side, importable without rclpy.
+
+Topics (DESIGN.md topic table): standard messages only, per-robot namespaces
+``/robot_<id>``, ``header.frame_id`` :data:`FRAME_ID`, every ``header.stamp`` the sim time
+``t_k = k * period_ns`` of control step k in integer nanoseconds, so that
+:func:`step_of` recovers k exactly. Also the node names, the choices of the command-line
+options and node parameters, and the exit statuses of nodes and commands.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from formation_control.core.params import Scenario
+
+# -- time -------------------------------------------------------------------------------------
+
+NS_PER_S = 1_000_000_000
+
+
+def period_ns(control_period: float) -> int:
+    """Control period [s] in integer nanoseconds."""
+    return round(control_period * NS_PER_S)
+
+
+def step_of(t_ns: Any, period: int) -> Any:
+    """Control step k of a stamp ``t_k = k * period`` [ns] (rounded; also on int arrays)."""
+    return (t_ns + period // 2) // period
+
+
+# -- frames -----------------------------------------------------------------------------------
+
+FRAME_ID = 'world'
+#: ``child_frame_id`` of /leader/state and of every leader estimate.
+LEADER_CHILD_FRAME = 'leader'
+#: Joint names of /robot_i/wheel_effort, in the order of the efforts [left, right].
+WHEEL_NAMES = ('left_wheel', 'right_wheel')
+
+
+def robot_frame(robot_id: int) -> str:
+    """``child_frame_id`` of follower ``robot_id``'s state estimate and ground truth."""
+    return f'robot_{int(robot_id)}'
+
+
+# -- topics and their types -------------------------------------------------------------------
+
+CLOCK_TOPIC = '/clock'
+LEADER_TOPIC = '/leader/state'
+SCENARIO_TOPIC = '/formation/scenario'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+MARKERS_TOPIC = '/formation/markers'
+
+CLOCK = 'rosgraph_msgs/msg/Clock'
+ODOMETRY = 'nav_msgs/msg/Odometry'
+POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'
+VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
+STRING = 'std_msgs/msg/String'
+
+#: Per-robot topic suffix -> message type.
+ROBOT_TOPIC_TYPES: dict[str, str] = {
+    'leader_estimate': ODOMETRY,
+    'pose': POSE_STAMPED,
+    'wheel_effort': JOINT_STATE,
+    'cmd_vel': TWIST_STAMPED,
+    'state_estimate': ODOMETRY,
+    'disturbance_estimate': VECTOR3_STAMPED,
+    'ground_truth': ODOMETRY,
+    'disturbance': VECTOR3_STAMPED,
+}
+
+_ROBOT_TOPIC_RE = re.compile(r'^/robot_(\d+)/([A-Za-z0-9_]+)$')
+
+
+def robot_topic(robot_id: int, suffix: str) -> str:
+    """Return the topic name ``/robot_<id>/<suffix>``."""
+    return f'/robot_{int(robot_id)}/{suffix}'
+
+
+def estimate_topic(robot_id: int) -> str:
+    """Topic of follower ``robot_id``'s leader estimate."""
+    return robot_topic(robot_id, 'leader_estimate')
+
+
+def parse_robot_topic(topic: str) -> tuple[int, str] | None:
+    """``(robot id, suffix)`` of a topic ``/robot_<id>/<suffix>``, else None."""
+    match = _ROBOT_TOPIC_RE.match(topic)
+    return (int(match.group(1)), match.group(2)) if match else None
+
+
+def run_topics(scn: Scenario) -> dict[str, str]:
+    """Every topic of a run of ``scn`` -> its message type (what a recorder records)."""
+    topics = {SCENARIO_TOPIC: STRING, CLOCK_TOPIC: CLOCK, LEADER_TOPIC: ODOMETRY}
+    for robot_id in scn.robot_ids:
+        for suffix, msgtype in ROBOT_TOPIC_TYPES.items():
+            topics[robot_topic(robot_id, suffix)] = msgtype
+    return topics
+
+
+# -- nodes ------------------------------------------------------------------------------------
+
+PLANT_NODE = 'plant'
+LEADER_NODE = 'leader'
+RECORDER_NODE = 'recorder'
+FOLLOWER_NODE = 'follower'
+MARKERS_NODE = 'markers'
+
+#: Executables that ``ros2 run formation_control <name>`` starts (setup.py's entry points).
+NODE_EXECUTABLES = ('leader_node', 'follower_node', 'plant_node', 'recorder_node',
+                    'markers_node')
+#: Python module of a node executable (``python -m``).
+NODE_MODULE = 'formation_control.nodes.{}'
+
+_NAMESPACE_RE = re.compile(r'^/robot_(\d+)$')
+_FOLLOWER_RE = re.compile(r'^/robot_(\d+)/' + FOLLOWER_NODE + '$')
+
+
+def fqn(node_name: str, namespace: str) -> str:
+    """Fully qualified node name of a name and a namespace."""
+    return f'{namespace.rstrip("/")}/{node_name}'
+
+
+def follower_namespace(robot_id: int) -> str:
+    """Namespace of follower ``robot_id``'s node (the robot's namespace)."""
+    return f'/robot_{int(robot_id)}'
+
+
+def follower_fqn(robot_id: int) -> str:
+    """Fully qualified node name of follower ``robot_id``: ``/robot_<id>/follower``."""
+    return fqn(FOLLOWER_NODE, follower_namespace(robot_id))
+
+
+def robot_id_of_namespace(namespace: str) -> int | None:
+    """Robot id of a namespace ``/robot_<id>``, else None."""
+    match = _NAMESPACE_RE.match(namespace)
+    return int(match.group(1)) if match else None
+
+
+def robot_id_of_follower(node: str) -> int | None:
+    """Robot id of a fully qualified follower node name ``/robot_<id>/follower``, else None."""
+    match = _FOLLOWER_RE.match(node)
+    return int(match.group(1)) if match else None
+
+
+# -- choices ----------------------------------------------------------------------------------
+
+#: Pacings of a run (``--mode``, node parameter ``mode``).
+MODES = ('lockstep', 'realtime')
+#: Bag storages (``--storage``).
+STORAGES = ('mcap', 'sqlite3')
+#: Reliability choices of the leader-estimate topics (``estimate_reliability``).
+RELIABILITIES = ('reliable', 'best_effort')
+#: Executors of a node process (``--executor``, environment :data:`EXECUTOR_ENV`).
+EXECUTORS = ('events', 'single_threaded')
+EXECUTOR_ENV = 'FORMATION_CONTROL_EXECUTOR'
+#: Highest ROS_DOMAIN_ID that Fast DDS's port mapping allows.
+MAX_DOMAIN_ID = 232
+
+# -- exit statuses ----------------------------------------------------------------------------
+
+#: Finished or stopped cleanly.
+EXIT_OK = 0
+#: Failed (a node that crashed; a run in which a process did not end cleanly).
+EXIT_FAILED = 1
+#: Refused its configuration (nothing started).
+EXIT_CONFIG = 2
+#: The plant's ROS graph never became complete.
+EXIT_GRAPH_TIMEOUT = 3
+#: Stopped by SIGINT / SIGTERM (a command).
+EXIT_INTERRUPTED = 130
+
+#: Prefix of the plant's one-line JSON summary on stdout (the orchestrator reads it).
+SUMMARY_PREFIX = 'FORMATION_PLANT_SUMMARY '

@@ -1,0 +1,101 @@
+"""The base class of the package's nodes: parameters, raw topics, an exit status, wind-down."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
+from rclpy.qos import QoSProfile
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
+
+from formation_control.core.params import Scenario
+from formation_control.ros import parameters
+from formation_control.ros.names import NS_PER_S
+from formation_control.ros.parameters import ParamSpec
+from formation_control.ros.qos import STREAM_DEPTH, stream_qos
+
+
+class FormationNode(Node):
+    """Base of the package's nodes: checked parameters, an exit status, clean wind-down.
+
+    ``exit_code`` stays None while the node runs; a node that finishes by itself (the
+    plant at the end of the run) sets it, and the spin loop then stops. A node with
+    ``drains_input`` (a recorder) takes what is still queued before it is closed.
+    """
+
+    drains_input = False
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        """Create the node (``kwargs`` go to ``rclpy.node.Node``)."""
+        super().__init__(node_name, **kwargs)
+        self.exit_code: int | None = None
+        self._flush_publishers: list[Publisher] = []
+
+    # -- parameters ---------------------------------------------------------------------------
+    def declare(self, spec: ParamSpec) -> Any:
+        """Declare a parameter and return its checked value (ConfigError if it is bad)."""
+        return parameters.declare(self, spec)
+
+    def declare_scenario(self) -> Scenario:
+        """Declare ``scenario`` (required path); return the loaded, validated scenario."""
+        return parameters.load_scenario_cached(self.declare(parameters.SCENARIO))
+
+    def default_use_sim_time(self, enabled: bool) -> None:
+        """Make ``enabled`` the default of ``use_sim_time`` unless it was given explicitly."""
+        # rclpy declares use_sim_time itself (default false) before a subclass can; the
+        # overrides from the command line, params file and constructor are kept here.
+        overrides = getattr(self, '_parameter_overrides', {})
+        if 'use_sim_time' not in overrides:
+            self.set_parameters([Parameter('use_sim_time', value=enabled)])
+
+    # -- entities -----------------------------------------------------------------------------
+    def stream_publisher(self, msg_type: type, topic: str, qos: QoSProfile | None = None
+                         ) -> Publisher:
+        """Create a publisher with :func:`~.qos.stream_qos` (or ``qos``), flushed at the end."""
+        # no QoS event handlers (incompatible-QoS warnings): each is one more entity for
+        # the executor, measured 15% of a step with the SingleThreadedExecutor; every
+        # endpoint of a run has the same QoS anyway
+        pub = self.create_publisher(msg_type, topic, qos or stream_qos(STREAM_DEPTH),
+                                    event_callbacks=PublisherEventCallbacks(
+                                        use_default_callbacks=False))
+        self._flush_publishers.append(pub)
+        return pub
+
+    def stream_subscription(self, msg_type: type, topic: str, callback: Callable[[bytes], None],
+                            qos: QoSProfile | None = None) -> Subscription:
+        """Create a raw subscription (the callback gets CDR bytes) with ``stream_qos``."""
+        return self.create_subscription(msg_type, topic, callback,
+                                        qos or stream_qos(STREAM_DEPTH), raw=True,
+                                        event_callbacks=SubscriptionEventCallbacks(
+                                            use_default_callbacks=False))
+
+    def steady_timer(self, period_s: float, callback: Callable[[], None]) -> Timer:
+        """Create a timer on the steady wall clock (not sim time)."""
+        return self.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    # -- wind-down ----------------------------------------------------------------------------
+    @property
+    def pending_count(self) -> int:
+        """A counter that still moves while a node drains its input (a recorder)."""
+        return 0
+
+    def flush(self, deadline: float) -> None:
+        """Wait (until ``time.monotonic()`` reaches ``deadline``) until readers acked all."""
+        if not self.context.ok():
+            return
+        for pub in self._flush_publishers:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * NS_PER_S)))
+
+    def close(self) -> None:
+        """Release what must be released before the process exits (e.g. close a bag)."""

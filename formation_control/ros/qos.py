@@ -1,0 +1,167 @@
+"""Every QoS profile of the package, and the rules that derive one from what is offered.
+
+- :func:`stream_qos`: the per-step topics (/clock, poses, efforts, estimates, ...);
+- :func:`estimate_qos`: the leader estimates (``stream_qos``, or best effort);
+- :func:`scenario_qos`: /formation/scenario (latched);
+- :func:`diagnostics_qos`: /diagnostics;
+- :func:`latest_qos`: a reader that only wants the newest sample (the markers node);
+- :func:`subscription_qos`: a recorder's subscription matching every offered profile
+  (rosbag2's rule); :func:`replay_qos`: a replayed topic's publisher serving every reader
+  its recorded publishers served;
+- :func:`bag_qos`: an rclpy profile as the typed ``rosbags`` value a bag stores.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from rclpy.duration import Duration
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+
+from formation_control.ros.names import NS_PER_S
+
+#: History depth of the per-step topics: enough for a reader a hundred steps behind.
+STREAM_DEPTH = 100
+#: History depth of a recorder's readers: nobody waits for a recorder, so it may lag more.
+RECORDER_DEPTH = 2000
+#: Keep-last depth of a replay publisher unless the bag recorded a deeper one.
+REPLAY_MIN_DEPTH = 100
+
+
+def stream_qos(depth: int = STREAM_DEPTH) -> QoSProfile:
+    """QoS of every per-step topic: reliable, keep last ``depth``, transient local.
+
+    Transient local because the plant starts on the graph (endpoints discovered), which
+    does not prove that every writer has matched every reader yet: a reader that matches
+    a moment late still gets the first samples from the writer's history.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def estimate_qos(reliability: str = 'reliable', depth: int = STREAM_DEPTH) -> QoSProfile:
+    """QoS of the /robot_i/leader_estimate topics: :func:`stream_qos`, or best effort.
+
+    Best effort (a user's choice for a lossy radio link) is volatile as well: a
+    best-effort writer does not repair, so there is no history worth keeping.
+    """
+    if reliability == 'reliable':
+        return stream_qos(depth)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def scenario_qos() -> QoSProfile:
+    """QoS of /formation/scenario: latched (reliable, transient local, depth 1)."""
+    return stream_qos(depth=1)
+
+
+def diagnostics_qos() -> QoSProfile:
+    """QoS of /diagnostics: reliable, keep last 5, transient local.
+
+    Transient local so that a monitor that joins late still gets each node's last status
+    (a node that refused its configuration has exited by then); it also matches the usual
+    volatile readers (diagnostic_aggregator, rqt_robot_monitor).
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def latest_qos() -> QoSProfile:
+    """QoS of a reader that only wants the newest sample: best effort, volatile, depth 1."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def subscription_qos(offered: Sequence[Any], depth: int = RECORDER_DEPTH) -> QoSProfile:
+    """Return the QoS that matches every offered profile and loses the least (rosbag2's).
+
+    Reliable if every publisher offers reliable (else best effort), transient local if
+    every one offers it (else volatile), keep last ``depth``.
+    """
+    reliable = bool(offered) and all(
+        q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = bool(offered) and all(
+        q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+@dataclass(frozen=True)
+class TopicQos:
+    """The QoS a replay publisher offers: what the recorded publishers offered, merged."""
+
+    reliable: bool = True
+    transient_local: bool = False
+    depth: int = REPLAY_MIN_DEPTH
+
+    def profile(self) -> QoSProfile:
+        """Return the rclpy profile of these choices (keep last ``depth``)."""
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=self.depth,
+            reliability=(ReliabilityPolicy.RELIABLE if self.reliable
+                         else ReliabilityPolicy.BEST_EFFORT),
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if self.transient_local
+                        else DurabilityPolicy.VOLATILE))
+
+
+def replay_qos(offered: Iterable[Qos]) -> TopicQos:
+    """Merge recorded ``rosbags`` Qos profiles into one that every recorded reader matches.
+
+    Reliable if any recorded publisher was (a reliable writer also serves best-effort
+    readers), transient local likewise, depth the deepest recorded (at least
+    REPLAY_MIN_DEPTH: discovered profiles record depth 0). No profile: reliable, volatile.
+    """
+    offered = list(offered)
+    if not offered:
+        return TopicQos()
+    return TopicQos(
+        reliable=any(q.reliability == QosReliability.RELIABLE for q in offered),
+        transient_local=any(q.durability == QosDurability.TRANSIENT_LOCAL for q in offered),
+        depth=max([REPLAY_MIN_DEPTH, *(int(q.depth) for q in offered)]))
+
+
+def _bag_time(duration: Duration) -> QosTime:
+    """``{sec, nsec}`` of an rclpy Duration (infinite: INT64_MAX ns, as rosbag2 writes)."""
+    sec, nsec = divmod(int(duration.nanoseconds), NS_PER_S)
+    return QosTime(sec, nsec)
+
+
+def bag_qos(qos: QoSProfile) -> Qos:
+    """Return one rclpy QoS profile as the ``rosbags`` Qos a bag's metadata stores.
+
+    Discovered endpoints do not carry history and depth over DDS: rclpy reports
+    ``unknown``/0 for them and rosbag2 stores exactly that, so this does too.
+    """
+    return Qos(
+        history=QosHistory[HistoryPolicy(qos.history).name],
+        depth=int(qos.depth),
+        reliability=QosReliability[ReliabilityPolicy(qos.reliability).name],
+        durability=QosDurability[DurabilityPolicy(qos.durability).name],
+        deadline=_bag_time(qos.deadline),
+        lifespan=_bag_time(qos.lifespan),
+        liveliness=QosLiveliness[LivelinessPolicy(qos.liveliness).name],
+        liveliness_lease_duration=_bag_time(qos.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))

@@ -1,0 +1,166 @@
+"""Running nodes: the executor, stop requests by signal, the spin loop, the Jazzy main.
+
+Measured choices (README "Performance", DEVELOPERS.md): rclpy's EventsExecutor is 1.5x
+faster per step than the SingleThreadedExecutor, but its ``spin()`` busy-loops and does
+not see SIGINT, so every loop here is ``spin_once(timeout_sec=...)``; rclpy's own signal
+handlers shut the context down at once, after which nothing can be flushed or drained, so
+the nodes run with ``SignalHandlerOptions.NO`` and a :class:`StopRequest`.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from types import FrameType
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.logging import get_logger
+from rclpy.signals import SignalHandlerOptions
+
+from formation_control.core.config import ConfigError, choice
+from formation_control.ros.names import EXECUTOR_ENV, EXECUTORS, EXIT_CONFIG, EXIT_OK
+from formation_control.ros.node import FormationNode
+
+
+def make_executor(kind: str | None = None, context: Context | None = None) -> Executor:
+    """Return the executor ``kind`` (default: ``$FORMATION_CONTROL_EXECUTOR``, else events).
+
+    ``events``: rclpy's EventsExecutor (C++ event queue); ``single_threaded``: the
+    SingleThreadedExecutor, whose every wait walks all entities in Python. Only ever driven
+    with ``spin_once(timeout_sec=...)``.
+    """
+    kind = choice(kind or os.environ.get(EXECUTOR_ENV) or 'events', EXECUTORS, EXECUTOR_ENV)
+    if kind == 'events':
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+class StopRequest:
+    """SIGINT/SIGTERM set a flag that the spin loop polls; a second signal interrupts."""
+
+    def __init__(self) -> None:
+        """Create an unset request."""
+        self._event = threading.Event()
+        self.signal_name: str | None = None
+
+    def install(self) -> StopRequest:
+        """Install the handlers for SIGINT and SIGTERM (main thread only); return self."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self._event.is_set():
+            raise KeyboardInterrupt
+        self.signal_name = signal.Signals(signum).name
+        self._event.set()
+
+    def set(self) -> None:  # noqa: A003 (mirrors threading.Event)
+        """Request a stop."""
+        self._event.set()
+
+    def is_set(self) -> bool:
+        """Whether a stop was requested."""
+        return self._event.is_set()
+
+
+def spin_until_done(executor: Executor, nodes: Sequence[FormationNode],
+                    stop: StopRequest, timeout_sec: float = 0.1) -> None:
+    """Spin until a stop is requested or a node of ``nodes`` finished by itself."""
+    while not stop.is_set() and all(n.exit_code is None for n in nodes):
+        executor.spin_once(timeout_sec=timeout_sec)
+
+
+def wind_down(executor: Executor, nodes: Iterable[FormationNode],
+              flush_timeout: float = 2.0, drain_timeout: float = 5.0) -> None:
+    """Flush every node's publishers, let draining nodes take what is queued, close all."""
+    nodes = list(nodes)
+    if rclpy.ok(context=executor.context):
+        deadline = time.monotonic() + flush_timeout
+        for node in nodes:
+            node.flush(deadline)
+        if any(n.drains_input for n in nodes):
+            end = time.monotonic() + drain_timeout
+            while time.monotonic() < end:
+                before = sum(n.pending_count for n in nodes)
+                executor.spin_once(timeout_sec=0.05)
+                if sum(n.pending_count for n in nodes) == before:
+                    break
+    for node in nodes:
+        node.close()
+
+
+def run_nodes(build: Callable[[list[FormationNode]], None], args: list[str] | None,
+              logger_name: str, report_as: str | None = None) -> int:
+    """Init rclpy, build the nodes, spin until the last one is done, wind down, shut down.
+
+    ``build`` appends the nodes to the list it is given, the one whose end ends the run
+    last (so that those built before a configuration error are destroyed too). Return the
+    exit status: the last node's own (the plant's), 0 after a stop by signal, EXIT_CONFIG
+    for a bad configuration (logged, naming the key; nothing spins). ``report_as``: the
+    node name under which a refused configuration is published on /diagnostics, when no
+    node was built.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopRequest().install()
+    nodes: list[FormationNode] = []
+    executor: Executor | None = None
+    try:
+        executor = make_executor()
+        build(nodes)
+        for node in nodes:
+            executor.add_node(node)
+        spin_until_done(executor, nodes[-1:], stop)
+        wind_down(executor, nodes)
+        last = nodes[-1].exit_code
+        return last if last is not None else EXIT_OK
+    except ConfigError as exc:
+        get_logger(logger_name).error(f'bad configuration: {exc}')
+        if not nodes and report_as is not None:
+            report_config_error(report_as, str(exc))
+        return EXIT_CONFIG
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return EXIT_OK
+    finally:
+        for node in nodes:
+            node.close()
+            node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)
+        rclpy.try_shutdown()
+
+
+def run_node(factory: Callable[[], FormationNode], args: list[str] | None,
+             node_name: str) -> int:
+    """Jazzy-style main of one node: :func:`run_nodes` with that node alone."""
+    return run_nodes(lambda nodes: nodes.append(factory()), args, node_name,
+                     report_as=node_name)
+
+
+def report_config_error(node_name: str, message: str) -> None:
+    """Publish an ERROR on /diagnostics for a node that refused its configuration.
+
+    A stand-in node of the same name (and namespace, from the command line's remapping)
+    publishes it; see ``health.publish_config_error``. Best effort: a failure here must not
+    hide the configuration error itself.
+    """
+    from formation_control.ros import health
+
+    try:
+        node = rclpy.create_node(node_name)
+    except Exception:  # noqa: BLE001 (reporting only)
+        return
+    try:
+        hardware = node.get_namespace().strip('/') or node_name
+        health.publish_config_error(node, hardware, message)
+    except Exception:  # noqa: BLE001
+        pass
+    finally:
+        node.destroy_node()
+

@@ -1,0 +1,221 @@
+"""Node processes of a run: start them, watch them, stop them cleanly, report how they ended.
+
+Each process runs in its own process group (Ctrl-C at the terminal reaches the
+orchestrator only) and gets SIGTERM if the orchestrator dies (no orphaned nodes). A stop
+is SIGINT, a bounded wait, SIGTERM, a bounded wait, SIGKILL. A process that exits while
+the run goes on is reported at once (name, pid, status, when, the tail of its stderr).
+Every line goes to the terminal prefixed ``formation-control run:``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import dataclasses
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any, TextIO
+
+from formation_control.ros.names import EXIT_CONFIG
+
+#: Wall seconds a node gets to exit after SIGINT, then after SIGTERM.
+STOP_GRACE_S = 10.0
+TERM_GRACE_S = 3.0
+#: Lines of stderr shown for a process that failed.
+STDERR_TAIL_LINES = 25
+#: How often the processes are looked at while the run goes [s].
+WATCH_PERIOD_S = 0.2
+
+_PR_SET_PDEATHSIG = 1
+
+
+def log(message: str, stream: TextIO | None = None) -> None:
+    """Print one line of the run's report."""
+    print(f'formation-control run: {message}', file=stream or sys.stdout, flush=True)
+
+
+@dataclasses.dataclass
+class NodeProcess:
+    """One started process, its command and where its output goes."""
+
+    name: str
+    argv: list[str]
+    stdout_path: Path
+    stderr_path: Path
+    process: subprocess.Popen | None = None
+    stopped_by_us: bool = False
+    started_at: float | None = None
+
+    @property
+    def returncode(self) -> int | None:
+        """Exit status (negative: killed by that signal), None while running."""
+        return None if self.process is None else self.process.poll()
+
+    @property
+    def pid(self) -> int | str:
+        """Its pid, ``-`` before it was started."""
+        return self.process.pid if self.process is not None else '-'
+
+    def signal(self, sig: int) -> None:
+        """Send ``sig`` if the process still runs."""
+        if self.process is not None and self.process.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.process.send_signal(sig)
+
+    def stderr_tail(self, lines: int = STDERR_TAIL_LINES) -> str:
+        """Return the last ``lines`` lines of the process's stderr."""
+        try:
+            text = self.stderr_path.read_text(errors='replace')
+        except OSError:
+            return ''
+        return '\n'.join(text.splitlines()[-lines:])
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM if the orchestrator dies (no orphaned nodes)."""
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def start(procs: Sequence[NodeProcess], env: dict[str, str], listing: Path | None = None
+          ) -> None:
+    """Start the processes, each in its own process group (Ctrl-C reaches us only).
+
+    ``listing``: a JSON file rewritten after each start with every started process's
+    name, pid and command (so that whoever watches the run can tell which pid is which).
+    """
+    for p in procs:
+        with open(p.stdout_path, 'wb') as out, open(p.stderr_path, 'wb') as err:
+            p.process = subprocess.Popen(p.argv, stdin=subprocess.DEVNULL, stdout=out,
+                                         stderr=err, env=env, process_group=0,
+                                         preexec_fn=_die_with_parent)
+        p.started_at = time.monotonic()
+        if listing is not None:
+            entries = [{'name': q.name, 'pid': q.pid, 'argv': q.argv}
+                       for q in procs if q.process is not None]
+            tmp = listing.with_suffix('.tmp')
+            tmp.write_text(json.dumps(entries, indent=1) + '\n')
+            tmp.replace(listing)
+
+
+def stop(procs: Sequence[NodeProcess], grace_s: float = STOP_GRACE_S) -> None:
+    """Stop processes: SIGINT, wait up to ``grace_s``, SIGTERM, wait, SIGKILL, reap."""
+    running = [p for p in procs if p.process is not None and p.returncode is None]
+    for p in running:
+        p.stopped_by_us = True
+        p.signal(signal.SIGINT)
+    for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, TERM_GRACE_S)):
+        deadline = time.monotonic() + wait_s
+        for p in running:
+            if p.process is not None:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    p.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+        running = [p for p in running if p.returncode is None]
+        for p in running:
+            p.signal(sig)
+    for p in running:
+        if p.process is not None:
+            p.process.wait()
+
+
+class Interrupt:
+    """SIGINT/SIGTERM to the orchestrator: remember it, let the run loop stop cleanly."""
+
+    def __init__(self) -> None:
+        """Create an interrupt not yet installed."""
+        self.signal_name: str | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.signal_name = signal.Signals(signum).name
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[Interrupt]:
+        """Install the handlers for the ``with`` block; restore the previous ones after."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        try:
+            yield self
+        finally:
+            for sig, handler in self._previous.items():
+                signal.signal(sig, handler)
+
+
+def watch(main: NodeProcess, procs: Sequence[NodeProcess], interrupt: Interrupt,
+          started: float) -> NodeProcess | None:
+    """Wait until ``main`` exits, a signal comes, or a process refuses its configuration.
+
+    A process that exits meanwhile is reported at once and the run goes on without it
+    (the plant and its neighbours stop waiting for it); one that refused its configuration
+    ends the wait (the plant would wait for it in vain) and is returned.
+    """
+    exited: list[NodeProcess] = []
+    while interrupt.signal_name is None:
+        if main.process is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                main.process.wait(timeout=WATCH_PERIOD_S)
+        if main.returncode is not None:
+            return None
+        refused = None
+        for p in procs:
+            if p.returncode is not None and p not in exited:
+                exited.append(p)
+                report_early_exit(p, time.monotonic() - started)
+                if p.returncode == EXIT_CONFIG:
+                    refused = p
+        if refused is not None:
+            return refused
+    return None
+
+
+def status_text(returncode: int | None) -> str:
+    """How a process ended, in words."""
+    if returncode == 0:
+        return 'ok'
+    if returncode is None:
+        return 'running'
+    if returncode < 0:
+        return f'killed by {signal.Signals(-returncode).name}'
+    return f'exit status {returncode}'
+
+
+def report_early_exit(p: NodeProcess, since_start_s: float) -> None:
+    """Report a process that exited while the run goes on: who, pid, how, when, stderr."""
+    log(f'{p.name} (pid {p.pid}) exited early, {since_start_s:.2f} s after the run started '
+        f'({time.strftime("%H:%M:%S")}): {status_text(p.returncode)}; the run goes on '
+        'without it', sys.stderr)
+    tail = p.stderr_tail()
+    if p.returncode != 0 and tail:
+        log(f'--- stderr of {p.name} ({p.stderr_path}), last lines:', sys.stderr)
+        print(tail, file=sys.stderr, flush=True)
+
+
+def report(procs: Sequence[NodeProcess]) -> list[NodeProcess]:
+    """Print every process's exit status; return those that failed (with stderr tails)."""
+    failures = []
+    for p in procs:
+        rc = p.returncode
+        status = status_text(rc)
+        if rc != 0 and _interrupted_while_starting(p):
+            status = 'stopped while it was still starting'
+        elif rc != 0:
+            failures.append(p)
+        log(f'  {p.name:<12} pid {p.pid:<8} {status}')
+    for p in failures:
+        log(f'--- stderr of {p.name} ({p.stderr_path}), last lines:', sys.stderr)
+        print(p.stderr_tail(), file=sys.stderr, flush=True)
+    return failures
+
+
+def _interrupted_while_starting(p: NodeProcess) -> bool:
+    """Whether our SIGINT reached ``p`` before its handler was installed (Python start-up)."""
+    if not p.stopped_by_us or p.returncode not in (1, -signal.SIGINT):
+        return False
+    lines = p.stderr_tail(3).splitlines()
+    return bool(lines) and lines[-1].strip() == 'KeyboardInterrupt'

@@ -1,0 +1,153 @@
+"""The in-process commands: ``simulate``, ``compare``, ``report`` (no ROS needed).
+
+They run the engine (:mod:`formation_control.core.engine`) and read or write bags with the
+``rosbags`` library (:mod:`formation_control.bag`); the metrics and figures come from
+:mod:`formation_control.analysis`, the same for an engine run and for any bag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import TextIO
+
+from formation_control.core.config import ConfigError, positive
+from formation_control.core.params import Scenario, load_scenario
+from formation_control.core.recording import RunArrays
+
+#: The paper's comparisons (section 4): variant name -> changes to the scenario's variant.
+VARIANTS: dict[str, dict] = {
+    'proposed': {},
+    'cde': {'estimator': 'cde'},
+    'backstepping': {'controller': 'backstepping'},
+    'smc': {'controller': 'smc'},
+    'no_observer': {'observer': 'none'},
+    'comm_noise': {'comm_noise_std': None},   # filled in from --noise-std
+}
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr for runs that take more than a moment."""
+
+    def __init__(self, label: str, stream: TextIO = sys.stderr, width: int = 30) -> None:
+        """Prepare a bar titled ``label``; nothing is printed until a second has passed."""
+        self.label, self.stream, self.width = label, stream, width
+        self.started = time.perf_counter()
+        self.last_percent = -1
+        self.shown = False
+
+    def __call__(self, done: int, total: int) -> None:
+        """Update the bar to ``done`` of ``total`` steps."""
+        percent = 100 * done // max(total, 1)
+        if percent == self.last_percent:
+            return
+        self.last_percent = percent
+        if not self.shown and time.perf_counter() - self.started < 1.0 and done < total:
+            return
+        self.shown = True
+        filled = self.width * percent // 100
+        bar = '#' * filled + '.' * (self.width - filled)
+        end = '\n' if done >= total else ''
+        self.stream.write(f'\r{self.label} [{bar}] {percent:3d}%{end}')
+        self.stream.flush()
+
+
+def load(path: str | Path, duration: float | None = None) -> Scenario:
+    """Load a scenario, with ``--duration`` simulated seconds if given (ConfigError)."""
+    scn = load_scenario(path)
+    if duration is not None:
+        positive(duration, '--duration')
+        scn = scn.replace(scenario=dataclasses.replace(scn.scenario, duration=duration))
+    return scn
+
+
+def _remove_bag(path: Path) -> None:
+    """Remove a previous bag directory written by this tool (never anything else)."""
+    if not (path / 'metadata.yaml').exists():
+        raise ConfigError(str(path), 'exists and is not a bag; refusing to overwrite it')
+    shutil.rmtree(path)
+
+
+def simulate_to(scn: Scenario, out: Path, storage: str = 'mcap', label: str = 'simulate',
+                quiet: bool = False) -> tuple[RunArrays, dict]:
+    """Run the engine, write DIR/bag, DIR/metrics.json and DIR/figures; return run, metrics."""
+    from formation_control import analysis, bag
+    from formation_control.core import engine
+
+    out.mkdir(parents=True, exist_ok=True)
+    run = engine.run(scn, progress=None if quiet else ProgressBar(label))
+    bag_path = out / 'bag'
+    if bag_path.exists():
+        _remove_bag(bag_path)
+    bag.write_run(bag_path, run, storage=storage)
+    metrics = analysis.metrics(run)
+    (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+    analysis.figures(run, out / 'figures')
+    return run, metrics
+
+
+def simulate(args: argparse.Namespace) -> int:
+    """Run one scenario in-process; write bag, metrics, figures; print the summary."""
+    from formation_control import analysis
+
+    scn = load(args.config, args.duration)
+    out = Path(args.out)
+    _, metrics = simulate_to(scn, out, args.storage)
+    print(analysis.summary_text(metrics))
+    print(f'wrote {out / "bag"}, {out / "metrics.json"}, {out / "figures"}/')
+    return 0
+
+
+def variant_scenarios(scn: Scenario, noise_std: float) -> dict[str, Scenario]:
+    """Return the paper's comparison variants of a scenario."""
+    variants = {}
+    for name, changes in VARIANTS.items():
+        if name == 'comm_noise':
+            changes = {'comm_noise_std': noise_std}
+        variants[name] = scn.with_variant(**changes) if changes else scn
+    return variants
+
+
+def compare(args: argparse.Namespace) -> int:
+    """Run the paper's variants; write a table and figures 2-6 from the recorded bags."""
+    from formation_control import analysis, bag
+
+    positive(args.noise_std, '--noise-std')
+    scn = load(args.config, args.duration)
+    out = Path(args.out)
+    runs = {}
+    for name, variant in variant_scenarios(scn, args.noise_std).items():
+        run, _ = simulate_to(variant, out / 'runs' / name, args.storage, label=f'{name:>12}')
+        recorded = bag.read_run(out / 'runs' / name / 'bag')
+        recorded.wall_s = run.wall_s
+        runs[name] = recorded
+    markdown, rows = analysis.comparison_table(runs)
+    (out / 'comparison.md').write_text(markdown + '\n')
+    (out / 'comparison.json').write_text(json.dumps(rows, indent=2) + '\n')
+    analysis.comparison_figures(runs, out / 'figures')
+    print(markdown)
+    print(f'wrote {out / "comparison.md"}, {out / "comparison.json"}, {out / "figures"}/')
+    return 0
+
+
+def report(args: argparse.Namespace) -> int:
+    """Turn a bag written by this project into metrics.json and figures."""
+    from formation_control import analysis, bag
+
+    path = Path(args.bag)
+    if not (path / 'metadata.yaml').exists():
+        raise ConfigError(str(path), 'not a rosbag2 bag directory (no metadata.yaml)')
+    run = bag.read_run(path)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = analysis.metrics(run)
+    (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+    analysis.figures(run, out / 'figures')
+    print(analysis.summary_text(metrics))
+    print(f'wrote {out / "metrics.json"}, {out / "figures"}/')
+    return 0
