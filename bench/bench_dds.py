@@ -27,9 +27,9 @@ import yaml
 from formation_control.core import engine
 from formation_control.core.params import load_scenario, validate
 from formation_control.core.scenarios import team_scenario
+from formation_control.ros.names import SUMMARY_PREFIX
 
 ROOT = Path(__file__).resolve().parent.parent
-SUMMARY_PREFIX = 'FORMATION_PLANT_SUMMARY '
 CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
 
 

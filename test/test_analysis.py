@@ -233,6 +233,7 @@ def test_figures_write_pngs(tmp_path: Path) -> None:
     assert all(p.parent == tmp_path / 'fig' for p in paths)
 
 
+@pytest.mark.slow
 def test_comparison_figures(tmp_path: Path) -> None:
     """comparison_figures() writes the figures whose variants are present."""
     paths = comparison_figures(_variants(), tmp_path)

@@ -158,6 +158,7 @@ def path4_engine(path4: tuple[Path, Scenario]) -> RunArrays:
     return engine.run(path4[1], duration=4.0)
 
 
+@pytest.mark.slow
 def test_lockstep_run_equals_engine(path4_separate: RunArrays, path4_engine: RunArrays) -> None:
     assert truth_difference(path4_separate, path4_engine) < TOLERANCE
     # what the followers published is the engine's too (no sample lost, none extra)
@@ -171,6 +172,7 @@ def test_lockstep_run_equals_engine(path4_separate: RunArrays, path4_engine: Run
         assert np.abs(diff).max() < TOLERANCE, name
 
 
+@pytest.mark.slow
 def test_single_process_equals_separate_processes(
         module_tmp: Path, path4: tuple[Path, Scenario], path4_separate: RunArrays,
         path4_engine: RunArrays) -> None:
@@ -181,6 +183,7 @@ def test_single_process_equals_separate_processes(
     assert truth_difference(single, path4_engine) < TOLERANCE
 
 
+@pytest.mark.slow
 def test_two_runs_on_different_domains_do_not_interfere(tmp_path: Path) -> None:
     duration = 2.0
     ref = engine.run(load_scenario(PAPER), duration=duration)
@@ -244,6 +247,7 @@ def _graph(domain_id: int, topics: list[str], expected_endpoints: int, timeout_s
         rclpy.try_shutdown(context=context)
 
 
+@pytest.mark.slow
 def test_graph_has_exactly_the_configured_edges_and_sigint_leaves_a_bag(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, path4: tuple[Path, Scenario]
         ) -> None:

@@ -122,6 +122,7 @@ def original(module_tmp: Path, near: tuple[Path, Scenario]) -> tuple[Path, str]:
     return out, log
 
 
+@pytest.mark.slow
 def test_record_captures_a_live_run_exactly(original: tuple[Path, str],
                                             near_engine: RunArrays) -> None:
     path, log = original
@@ -139,6 +140,7 @@ def test_record_captures_a_live_run_exactly(original: tuple[Path, str],
     assert counts['/clock'] == counts['/robot_3/ground_truth'] == near_engine.steps
 
 
+@pytest.mark.slow
 def test_recorded_metadata_has_the_offered_qos(original: tuple[Path, str]) -> None:
     text = (original[0] / 'metadata.yaml').read_text()
     metadata = yaml.safe_load(text)['rosbag2_bagfile_information']
@@ -153,6 +155,7 @@ def test_recorded_metadata_has_the_offered_qos(original: tuple[Path, str]) -> No
     assert all(t['serialization_format'] == 'cdr' for t in topics.values())
 
 
+@pytest.mark.slow
 def test_live_bag_opens_in_the_independent_mcap_reader(original: tuple[Path, str],
                                                        near_engine: RunArrays) -> None:
     reader_mod = pytest.importorskip('mcap.reader', reason='mcap package not installed')
@@ -180,6 +183,7 @@ def test_live_bag_opens_in_the_independent_mcap_reader(original: tuple[Path, str
                           if c.msgcount}
 
 
+@pytest.mark.slow
 def test_replayed_leader_drives_live_followers_and_plant(
         module_tmp: Path, near: tuple[Path, Scenario], original: tuple[Path, str]) -> None:
     """Lockstep plant and followers, and a replay of the recorded /leader/state as leader.
@@ -221,6 +225,7 @@ def test_replayed_leader_drives_live_followers_and_plant(
     assert (errors[-1] < 0.2).all() and (errors[-1] < 0.2 * errors[0]).all(), errors[[0, -1]]
 
 
+@pytest.mark.slow
 def test_replay_clock_drives_a_sim_time_leader(module_tmp: Path, near: tuple[Path, Scenario],
                                                original: tuple[Path, str]) -> None:
     """``replay --clock`` of the recorded run drives a live leader node on sim time.
@@ -296,6 +301,7 @@ def _different_topology(path: Path, change: str) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_graph_matches_the_running_lockstep_system(running_system: tuple[int, Processes]
                                                    ) -> None:
     domain_id, procs = running_system
@@ -308,6 +314,7 @@ def test_graph_matches_the_running_lockstep_system(running_system: tuple[int, Pr
     assert re.search(r'/robot_2/follower +\. +x +\. +x +ok', text), text
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('change, cell', [('path_graph', 'EXTRA'), ('leader_link', 'MISSING')])
 def test_graph_of_a_different_topology_is_a_mismatch(
         module_tmp: Path, running_system: tuple[int, Processes], change: str, cell: str
@@ -321,6 +328,7 @@ def test_graph_of_a_different_topology_is_a_mismatch(
     assert 'MISMATCH' in text and cell in text, text
 
 
+@pytest.mark.slow
 def test_markers_node_draws_the_running_formation(running_system: tuple[int, Processes]
                                                   ) -> None:
     from rclpy.executors import SingleThreadedExecutor
@@ -362,6 +370,7 @@ def test_markers_node_draws_the_running_formation(running_system: tuple[int, Pro
     assert stamps == sorted(stamps), stamps
 
 
+@pytest.mark.slow
 def test_record_ends_by_duration_and_by_sigterm_with_a_readable_bag(
         module_tmp: Path, running_system: tuple[int, Processes]) -> None:
     import signal
@@ -403,6 +412,7 @@ def test_record_ends_by_duration_and_by_sigterm_with_a_readable_bag(
         assert 'MSG: geometry_msgs/PoseStamped' in topics['/planner/goals'].msgdef.data
 
 
+@pytest.mark.slow
 def test_replay_loops_until_sigterm(module_tmp: Path) -> None:
     import signal
 

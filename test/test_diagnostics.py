@@ -62,6 +62,7 @@ def _localhost(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.setenv('ROS_LOG_DIR', str(tmp_path / 'ros_log'))
 
 
+@pytest.mark.slow
 def test_every_node_reports_and_a_dead_neighbour_turns_followers_to_warn(
         tmp_path: Path) -> None:
     leftovers: set[Path] = set()

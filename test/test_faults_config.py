@@ -23,6 +23,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+import pytest
 import yaml
 from test_dds_system import PAPER, next_domain_id, ros_env
 
@@ -108,6 +109,7 @@ def _processes_with(marker: str) -> list[int]:
     return found
 
 
+@pytest.mark.slow
 def test_bad_configurations_are_refused_before_anything_starts(tmp_path: Path) -> None:
     cases = []
     for n, (what, mutate, key) in enumerate(MUTATIONS):

@@ -35,7 +35,7 @@ from formation_control.core.leader import leader_state
 from formation_control.core.params import Scenario, load_scenario
 from formation_control.core.recording import RunArrays
 
-pytestmark = pytest.mark.dds
+pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
 SCN = load_scenario(PAPER)
 SHM = Path('/dev/shm')

@@ -30,7 +30,7 @@ from test_dds_system import PAPER, RUN_TIMEOUT_S, next_domain_id, output
 from test_faults_dds import last_finite, process_pids, run_orchestrator, wait_for
 
 from formation_control import bag
-from formation_control.ros.names import SUMMARY_PREFIX
+from formation_control.ros.names import SCENARIO_TOPIC, SUMMARY_PREFIX
 
 pytestmark = pytest.mark.dds
 
@@ -71,7 +71,7 @@ def _check_bag(path: Path, where: str) -> None:
     with Reader(path) as reader:        # metadata written: it was closed
         topics = [conn.topic for conn, _, _ in reader.messages()]
         assert len(topics) == reader.message_count, where
-    if bag.SCENARIO_TOPIC in topics:        # enough for the run's arrays
+    if SCENARIO_TOPIC in topics:        # enough for the run's arrays
         run = bag.read_run(path)
         assert run.steps == 0 or np.isfinite(run.truth[0]).all(), where
 
@@ -86,6 +86,7 @@ def _reach(phase: str, logs: Path, proc: subprocess.Popen) -> None:
         wait_for(lambda: SUMMARY_PREFIX in _text(logs / 'plant.out'), 'plant done', proc)
 
 
+@pytest.mark.slow
 def test_sigint_or_sigterm_at_random_moments_leaves_nothing_behind(tmp_path: Path) -> None:
     rng = random.Random(2026)
     outcomes: Counter[str] = Counter()
@@ -122,6 +123,7 @@ def test_sigint_or_sigterm_at_random_moments_leaves_nothing_behind(tmp_path: Pat
     print(f'signal trials: {dict(outcomes)}')
 
 
+@pytest.mark.slow
 def test_a_crashing_follower_is_reported_and_fails_the_run(tmp_path: Path) -> None:
     record = tmp_path / 'rec'
     with run_orchestrator(tmp_path, PAPER, '--duration', '4', '--record', str(record),

@@ -31,7 +31,7 @@ SHARE_FILES = (
 )
 _COPY_IGNORE = shutil.ignore_patterns('.git', '.venv', 'out', 'build', 'install', 'log',
                                       '*.egg-info', '__pycache__', '.hypothesis',
-                                      '.pytest_cache', '.ruff_cache')
+                                      '.pytest_cache', '.ruff_cache', '.mypy_cache')
 
 
 @pytest.fixture(scope='module')
@@ -82,6 +82,11 @@ def test_wheel_has_the_node_entry_points(wheel: Path) -> None:
     for executable in EXECUTABLES:
         assert f'{executable} = {PACKAGE}.nodes.{executable}:main' in entry_points, executable
     assert f'formation-control = {PACKAGE}.cli:main' in entry_points
+
+
+def test_wheel_is_typed(wheel: Path) -> None:
+    with zipfile.ZipFile(wheel) as archive:
+        assert f'{PACKAGE}/py.typed' in archive.namelist()
 
 
 def test_ros_layout_lists_every_node_executable() -> None:

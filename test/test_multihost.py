@@ -42,7 +42,7 @@ from formation_control import bag
 from formation_control.core import engine
 from formation_control.core.params import load_scenario
 
-pytestmark = pytest.mark.dds
+pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
 SUBNET = '10.231.0'
 DURATION_S = 3.0

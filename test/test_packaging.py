@@ -67,10 +67,14 @@ def test_package_xml_exec_depends() -> None:
 
 
 def test_setup_py_names_node_executables(monkeypatch: pytest.MonkeyPatch) -> None:
+    from formation_control.ros.names import NODE_EXECUTABLES
+
     scripts = _console_scripts(monkeypatch)
     assert scripts['formation-control'] == f'{PACKAGE}.cli:main'
     for name in NODES:
         assert scripts[name] == f'{PACKAGE}.nodes.{name}:main'
+    # setup.py keeps its own list (a build script does not import the package): the same
+    assert set(scripts) - {'formation-control'} == set(NODE_EXECUTABLES)
 
 
 def test_setup_py_version_matches_package_xml() -> None:
@@ -193,6 +197,7 @@ def test_non_editable_install_has_data_files(tmp_path: Path) -> None:
             '.hypothesis',
             '.pytest_cache',
             '.ruff_cache',
+            '.mypy_cache',
         ),
     )
     prefix = tmp_path / 'prefix'

@@ -73,7 +73,8 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
                   leader: np.ndarray, leader_gain: np.ndarray, neighbours: np.ndarray,
                   weights: np.ndarray, offset: np.ndarray,
                   noise: np.ndarray | None = None,
-                  neighbour_age: np.ndarray | None = None, gap: int = 1) -> FollowerOutput:
+                  neighbour_age: np.ndarray | float | None = None, gap: int = 1
+                  ) -> FollowerOutput:
     """Advance follower(s) by control step k in place and return what they publish.
 
     pose (S, 3) measured; leader (S, 5) leader state k (ignored where leader_gain is 0);

@@ -35,7 +35,7 @@ def reaches_leader(adjacency: np.ndarray, leader_links: np.ndarray) -> np.ndarra
     """Boolean per follower: is there a path from it to a follower that hears the leader."""
     n = adjacency.shape[0]
     reached = leader_links > 0
-    frontier = list(np.flatnonzero(reached))
+    frontier = [int(i) for i in np.flatnonzero(reached)]
     while frontier:
         i = frontier.pop()
         for j in np.flatnonzero(adjacency[i] > 0):

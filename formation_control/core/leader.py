@@ -72,7 +72,8 @@ def path(p: LeaderParams, s: np.ndarray) -> tuple[np.ndarray, ...]:
     return p.origin[0] + x, p.origin[1] + y, dx, dy, ddx, ddy
 
 
-def time_warp(p: LeaderParams, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def time_warp(p: LeaderParams, t: np.ndarray | float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Path parameter s(t) and its first two time derivatives."""
     t = np.asarray(t, dtype=float)
     lam = p.speed_ramp

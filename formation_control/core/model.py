@@ -8,7 +8,9 @@ the translational and rotational modes without creating any).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -57,7 +59,8 @@ def disturbance(coeffs: np.ndarray, t: float | np.ndarray) -> np.ndarray:
 
 
 def _accelerations(m1: float, m2: float, d1: float, d2: float, b: float, c: float, r: float,
-                   v, omega, tau_a, tau_b, delta1, delta2):
+                   v: Any, omega: Any, tau_a: Any, tau_b: Any, delta1: Any, delta2: Any
+                   ) -> tuple[Any, Any]:
     """Eq 2 (with the repairs above): dv/dt and domega/dt.
 
     Plain arithmetic, so the same source serves numpy arrays (the observer, the torque
@@ -69,7 +72,8 @@ def _accelerations(m1: float, m2: float, d1: float, d2: float, b: float, c: floa
             acc_w + r / (2.0 * m2) * tau_b + delta2)
 
 
-def _constants(robot: RobotParams) -> tuple[float, ...]:
+def _constants(robot: RobotParams
+               ) -> tuple[float, float, float, float, float, float, float]:
     return (robot.m1, robot.m2, robot.d1, robot.d2, robot.b, robot.c, robot.r)
 
 
@@ -109,7 +113,10 @@ def body_to_wheel(tau_body: np.ndarray) -> np.ndarray:
     return stack_last(0.5 * (tau_a - tau_b), 0.5 * (tau_a + tau_b))
 
 
-def _integrate_rk4(consts, state, tau, coeffs, t0, period, substeps, out):
+def _integrate_rk4(consts: tuple[float, float, float, float, float, float, float],
+                   state: np.ndarray, tau: np.ndarray,
+                   coeffs: np.ndarray, t0: float, period: float, substeps: int,
+                   out: np.ndarray) -> None:
     """RK4 over one control period for each robot, scalar loops (compiled when possible).
 
     state (n, 5), tau (n, 2) held, coeffs (n, 2, 4) disturbance sinusoids; writes ``out``.
@@ -145,6 +152,8 @@ def _integrate_rk4(consts, state, tau, coeffs, t0, period, substeps, out):
         out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4] = x, y, th, v, w
 
 
+_accel: Callable[..., tuple[Any, Any]]
+_integrate_compiled: Callable[..., None] | None
 try:    # The plant's inner loop, compiled when numba is there (a 30-100x faster engine).
     import numba
     _accel = numba.njit(cache=True)(_accelerations)

@@ -125,7 +125,7 @@ class Scenario:
         """Return a copy with some variant fields changed (validated)."""
         return self.replace(variant=dataclasses.replace(self.variant, **changes))
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """Return the scenario as plain YAML-able data (inverse of ``scenario_from_dict``)."""
         def plain(obj: Any) -> Any:
             if dataclasses.is_dataclass(obj):
@@ -194,7 +194,7 @@ def _convert(kind: Any, value: Any, key: str) -> Any:
             raise ConfigError(key, f'expected a list of {len(args)} numbers, got {value!r}')
         pairs = enumerate(zip(args, value, strict=True))
         return tuple(_convert(a, v, f'{key}[{i}]') for i, (a, v) in pairs)
-    if dataclasses.is_dataclass(kind):
+    if isinstance(kind, type) and dataclasses.is_dataclass(kind):
         return _build(kind, value, key)
     raise TypeError(f'no loader for {kind!r}')  # a programming error, not a config error
 

@@ -9,6 +9,7 @@ follows ``robot_ids``. Missing samples (a DDS run that lost a message) are NaN.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +33,7 @@ class RunArrays:
     cmd: np.ndarray                    # (K, N, 2) kinematic command v_cmd, omega_cmd
     effort: np.ndarray                 # (K, N, 2) wheel torque left, right [N m]
     info_age: np.ndarray               # (K, N) information age of the leader estimate [s]
-    scenario: dict = field(default_factory=dict)   # resolved scenario (params.to_dict())
+    scenario: dict[str, Any] = field(default_factory=dict)   # resolved (params.to_dict())
     wall_s: float = float('nan')       # wall time the run took, if known
 
     @property
@@ -46,7 +47,7 @@ class RunArrays:
         return len(self.robot_ids)
 
     @staticmethod
-    def empty(steps: int, robot_ids: list[int], scenario: dict | None = None,
+    def empty(steps: int, robot_ids: list[int], scenario: dict[str, Any] | None = None,
               control_period: float = 0.01) -> RunArrays:
         """Allocate a run of ``steps`` steps filled with NaN (t filled in)."""
         n = len(robot_ids)
