@@ -230,10 +230,14 @@ def _endpoint(text: str, key: str, ids: Iterable[int]) -> int:
 def _member(value: Any, key: str, ids: list[int]) -> int:
     if value == LEADER_NAME:
         return LEADER
-    if isinstance(value, bool) or not isinstance(value, int) or value not in ids:
+    try:
+        robot_id = config.integer(value, key)
+    except ConfigError:
+        robot_id = None
+    if robot_id not in ids:
         raise ConfigError(key, f'expected a follower id of {ids} or {LEADER_NAME!r}, '
                           f'got {value!r}')
-    return value
+    return robot_id
 
 
 def _partition(part: Any, key: str, ids: list[int]) -> Partition:

@@ -341,6 +341,8 @@ class TeamSelection(NamedTuple):
     ages: float | np.ndarray      # how old they are [s]
     leader_gain: np.ndarray       # (N,) a_i0 where the leader's state is used, else 0
     step: int | None              # step of the neighbours' estimates (None: none used)
+    heard: np.ndarray             # (N, D) which neighbour estimates are used
+    leader_heard: np.ndarray      # (N,) which followers use the leader's state
 
 
 class TeamInbox:
@@ -361,6 +363,8 @@ class TeamInbox:
         self._neighbour_rule = Link.fault_free(lag=1)
         self._leader_rule = Link.fault_free(lag=0)
         self._published: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._linked, self._heard = self.links > 0, self.weight > 0
+        self._unlinked, self._unheard = np.zeros_like(self._linked), np.zeros_like(self._heard)
         self._no_neighbours = np.zeros_like(self.weight)
         self.last_step = -1
         self.info_age: np.ndarray | float = 0.0
@@ -368,14 +372,17 @@ class TeamInbox:
     def inputs(self, k: int, shape: tuple[int, ...] = ()) -> TeamSelection:
         """Return the inputs of step k; ``shape``: the leading axes of the arrays."""
         m = self._neighbour_rule.wanted(k, self.max_age)
-        leader = self.links if self._leader_rule.wanted(k, 0) == k else 0.0 * self.links
+        if self._leader_rule.wanted(k, 0) == k:
+            leader, leader_heard = self.links, self._linked
+        else:
+            leader, leader_heard = 0.0 * self.links, self._unlinked
         if m is None:
             n, d = self.weight.shape
             return TeamSelection(np.zeros(shape + (n, d, 5)), self._no_neighbours,
-                                 self.period, leader, None)
+                                 self.period, leader, None, self._unheard, leader_heard)
         estimates, _ = self._published[m]
         return TeamSelection(estimates[..., self.index, :], self.weight, (k - m) * self.period,
-                             leader, m)
+                             leader, m, self._heard, leader_heard)
 
     def commit(self, k: int, selection: TeamSelection, published: np.ndarray) -> np.ndarray:
         """Record the estimates published at step k; return their information ages."""
@@ -384,10 +391,10 @@ class TeamInbox:
             info_heard = np.zeros(self.weight.shape)
         else:
             info_heard = self._published[selection.step][1][..., self.index]
-        info = information_age(self.info_age, gap * self.period, selection.leader_gain > 0,
-                               info_heard, selection.ages, selection.weights > 0)
+        info = information_age(self.info_age, gap * self.period, selection.leader_heard,
+                               info_heard, selection.ages, selection.heard)
         self._published[k] = (published, info)
-        for step in [s for s in self._published if k - s > self.max_age]:
-            del self._published[step]
+        # steps are committed one after the other: only the one just too old goes
+        self._published.pop(k - self.max_age - 1, None)
         self.last_step, self.info_age = k, info
         return info

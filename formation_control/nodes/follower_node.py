@@ -147,7 +147,7 @@ class FollowerNode(FormationNode):
         self._disturbance_pub = self.stream_publisher(
             Vector3Stamped, robot_topic(rid, 'disturbance_estimate'))
         self.pose_topic = robot_topic(rid, 'pose')
-        self.health = health.Health(self, f'robot_{rid}', self._status)
+        self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
         self.stream_subscription(PoseStamped, self.pose_topic, self.on_pose)
         if self.linked:

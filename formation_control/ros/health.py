@@ -36,7 +36,7 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 
 from formation_control.core.inputs import DROP_CAUSES
-from formation_control.ros.names import DIAGNOSTICS_TOPIC
+from formation_control.ros.names import DIAGNOSTICS_TOPIC, NS_PER_S
 from formation_control.ros.qos import diagnostics_qos
 
 #: Wall seconds between two diagnostics messages of a node.
@@ -197,4 +197,4 @@ def publish_config_error(node: Node, hardware_id: str, message: str,
         time.sleep(0.02)
     remaining = deadline - time.monotonic()
     if pub.get_subscription_count() and remaining > 0:
-        pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9)))
+        pub.wait_for_all_acked(Duration(nanoseconds=int(remaining * NS_PER_S)))

@@ -44,6 +44,7 @@ from formation_control.ros.names import (
     NODE_MODULE,
     SUMMARY_PREFIX,
     follower_namespace,
+    robot_id_of_follower,
 )
 from formation_control.ros.share import FASTDDS_PROFILE, config_file
 from formation_control.tools.run import supervisor
@@ -259,8 +260,9 @@ def run_single_process(params_file: Path) -> int:
         if '/recorder' in sections:
             nodes.append(RecorderNode())
         for name in sections:
-            if name.endswith('/follower'):
-                nodes.append(FollowerNode(namespace=name.removesuffix('/follower')))
+            robot_id = robot_id_of_follower(name)
+            if robot_id is not None:
+                nodes.append(FollowerNode(namespace=follower_namespace(robot_id)))
         nodes.append(LeaderNode())
         nodes.append(PlantNode())         # the last: its end ends the run
 
