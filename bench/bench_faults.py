@@ -137,13 +137,13 @@ seed: {args.seed}
 default: {{drop: P, delay_steps: D}}
 ```
 
-A step is {period_ms:g} ms, so 10 steps are 0.1 s. Semantics (`formation_control/core/faults.py`):
-the estimate a neighbour published at step m is usable from step m + 1 + delay unless it
-is dropped; at each step a follower uses, of each neighbour, the newest usable estimate
-(carried forward by its age with the leader model it holds), or leaves the neighbour out
-of that step's consensus if there is none younger than `stale_after` (0.5 s). Nothing is
-ever waited for in vain: the fault model tells a lockstep follower which message a step
-will use.
+A step is {period_ms:g} ms, so 10 steps are 0.1 s. Semantics
+(`formation_control/core/faults.py`, `core/inbox.py`): the estimate a neighbour published
+at step m is usable from step m + 1 + delay unless it is dropped; at each step a follower
+uses, of each neighbour, the newest usable estimate (carried forward by its age with the
+leader model it holds), or leaves the neighbour out of that step's consensus if there is
+none younger than `stale_after` (0.5 s). Nothing is ever waited for in vain: the fault
+model tells a lockstep follower which message a step will use.
 
 Errors are the distance of a follower to its slot (leader position - offset), the worst
 follower of the three. Without faults the DDS run equals the in-process engine.

@@ -163,7 +163,9 @@ def decode_odometry(data: bytes) -> tuple[int, np.ndarray]:
 #: Index in ``pose.covariance`` of a leader estimate that carries its information age: sim
 #: seconds since the estimate was last tied to the leader's state (0 for a follower that
 #: hears the leader; through a neighbour, that neighbour's age plus the message's age).
-#: Zero where nothing is known (a bag written by the engine, another publisher).
+#: Zero where nothing is known (another publisher). The one place that says where it
+#: travels: the encoder above writes it, bag.write_run writes the engine's there through it,
+#: bag.read_run reads it back.
 INFO_AGE_INDEX = 0
 
 
