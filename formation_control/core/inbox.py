@@ -50,13 +50,15 @@ def max_age_steps(stale_after: float, period: float) -> int:
 
 def information_age(previous: np.ndarray | float, elapsed: float,
                     leader_heard: np.ndarray | bool, neighbour_info: np.ndarray,
-                    neighbour_age: np.ndarray | float, heard: np.ndarray) -> np.ndarray:
+                    neighbour_age: np.ndarray | float, heard: np.ndarray | bool
+                    ) -> np.ndarray:
     """Information age of the estimate published at this step, element-wise over robots.
 
     ``previous`` (...,) the age published at the previous step, ``elapsed`` sim seconds
     since it; ``leader_heard`` (...,) whether this step used the leader's state;
     ``neighbour_info`` (..., D) the ages the neighbours' messages carried, ``neighbour_age``
-    (..., D) or scalar how old those messages are [s], ``heard`` (..., D) which were used.
+    (..., D) or scalar how old those messages are [s], ``heard`` (..., D) which were used
+    (or True: all of them).
     """
     through = np.where(heard, neighbour_info + neighbour_age, np.inf).min(axis=-1,
                                                                            initial=np.inf)
@@ -172,7 +174,7 @@ class Inbox:
         self.period = period
         self.lockstep = lockstep
         self.frame, self.child = frame, child
-        self.stale_after = stale_after
+        self.stale_after = stale_after        # sets max_age too
         self.neighbours = {j: Link(model.fates(j, robot_id), lag=1) for j in neighbour_ids}
         self.leader = Link(model.fates(LEADER, robot_id), lag=0) if linked else None
         self.poses: dict[int, np.ndarray] = {}      # lockstep: poses not yet used
@@ -183,9 +185,15 @@ class Inbox:
         self.info_age = 0.0                 # of the estimate published at the last step
 
     @property
-    def max_age(self) -> int:
-        """``stale_after`` in steps: the oldest estimate (and leader state) still used."""
-        return max_age_steps(self.stale_after, self.period)
+    def stale_after(self) -> float:
+        """Sim seconds after which a message is too old to use (settable while running)."""
+        return self._stale_after
+
+    @stale_after.setter
+    def stale_after(self, seconds: float) -> None:
+        self._stale_after = seconds
+        #: ``stale_after`` in steps: the oldest estimate (and leader state) still used.
+        self.max_age = max_age_steps(seconds, self.period)
 
     def links(self) -> list[tuple[int, Link]]:
         """Every source with its link: the leader's first (if linked), then the neighbours'."""
@@ -289,12 +297,12 @@ class Inbox:
         can use.
         """
         gap = k - self.last_step if self.last_step >= 0 else 1
-        ages = {j: (k - h.step) * self.period for j, h in selection.heard.items()}
-        ids = list(selection.heard)
+        heard = selection.heard
+        ages = {j: (k - h.step) * self.period for j, h in heard.items()}
         self.info_age = float(information_age(
             self.info_age, gap * self.period, selection.leader is not None,
-            np.array([selection.heard[j].info for j in ids]),
-            np.array([ages[j] for j in ids]), np.ones(len(ids), dtype=bool)))
+            np.fromiter((h.info for h in heard.values()), float, len(heard)),
+            np.fromiter(ages.values(), float, len(heard)), True))
         missing = [j for j in self.neighbours if j not in selection.heard]
         if self.leader is not None and selection.leader is None:
             missing.insert(0, LEADER)
