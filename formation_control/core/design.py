@@ -37,7 +37,7 @@ from formation_control.core import observer as observer_mod
 from formation_control.core.dynamic import DynamicGains
 from formation_control.core.estimator import EstimatorGains
 from formation_control.core.kinematic import KinematicGains
-from formation_control.core.leader import LeaderParams, acceleration_bounds
+from formation_control.core.leader import LeaderParams, acceleration_bounds, curvature_range
 from formation_control.core.model import RobotParams
 from formation_control.core.observer import ObserverGains
 
@@ -121,19 +121,34 @@ def design_dynamic() -> DynamicGains:
     return DynamicGains()
 
 
+@dataclass(frozen=True)
+class DesignedGains:
+    """Every gain group designed for a scenario (the fields of ``params.Gains``)."""
+
+    estimator: EstimatorGains
+    observer: ObserverGains
+    kinematic: KinematicGains
+    dynamic: DynamicGains
+
+
 def default_gains(period: float, duration: float, leader: LeaderParams, robot: RobotParams,
-                  weight: float = 1.0, rules: Rules = RULES) -> dict[str, object]:
+                  weight: float = 1.0, rules: Rules = RULES) -> DesignedGains:
     """Return every gain group designed for a scenario: estimator, observer, kinematic, dynamic.
 
     With normalised consensus (``weight`` = 1) nothing here depends on the graph: each
     follower's own gains follow from these and its weights at run time, which is what
-    makes them valid on any graph. ``weight``: see ``design_estimator``.
+    makes them valid on any graph. ``weight``: see ``design_estimator``. A scenario with
+    no usable period, duration or robot gets the dataclasses' defaults (its validation
+    names the bad value).
     """
+    usable = [period, duration, robot.m1, robot.b, robot.r]
+    if not all(math.isfinite(x) and x > 0 for x in usable):
+        return DesignedGains(EstimatorGains(), ObserverGains(), KinematicGains(),
+                             DynamicGains())
     dv_max, dw_max = acceleration_bounds(leader, duration)
-    return {'estimator': design_estimator(period, dv_max, dw_max, rules, weight),
-            'observer': design_observer(robot, period, rules),
-            'kinematic': design_kinematic(robot),
-            'dynamic': design_dynamic()}
+    return DesignedGains(estimator=design_estimator(period, dv_max, dw_max, rules, weight),
+                         observer=design_observer(robot, period, rules),
+                         kinematic=design_kinematic(robot), dynamic=design_dynamic())
 
 
 def follower_gains(estimator: EstimatorGains, adjacency: np.ndarray,
@@ -238,16 +253,35 @@ class Refusal:
     reason: str
 
 
-def check_estimator(gains: EstimatorGains, adjacency: np.ndarray, leader_links: np.ndarray,
-                    period: float, normalised: bool, switching: bool = True
-                    ) -> Refusal | None:
-    """Check the sampled velocity and position consensus of given estimator gains.
+def check_observer(robot: RobotParams, gains: ObserverGains, period: float) -> Refusal | None:
+    """Refuse observer gains whose error dynamics are not Hurwitz or unstable when sampled."""
+    poles = observer_mod.continuous_poles(robot, gains)
+    if poles.real.max() >= 0:
+        return Refusal('gains.observer', 'observer error dynamics A - K C are not Hurwitz '
+                       f'(largest real part of a pole {poles.real.max():.3g})')
+    radius = observer_mod.discrete_radius(robot, gains, period)
+    if radius >= 1.0:
+        return Refusal('gains.observer', f'observer unstable when sampled at control_period '
+                       f'{period} s (spectral radius {radius:.3g} >= 1); lower the gains or '
+                       f'the period')
+    return None
 
-    ``switching``: the proposed estimator (tanh, steepest slope k_a + k_b/alpha_min); the
-    CDE's sign law has no linear slope to check, only its k_a part. Returns None when
+
+def check_estimator(gains: EstimatorGains, adjacency: np.ndarray, leader_links: np.ndarray,
+                    period: float, normalised: bool, switching: bool = True,
+                    bounds: tuple[float, float] = (0.0, 0.0)) -> Refusal | None:
+    """Check Theorem 1 and the sampled velocity and position consensus of estimator gains.
+
+    ``bounds``: sup |dv0/dt| and sup |domega0/dt| (Theorem 1 needs k_b1, k_b2 at least
+    these). ``switching``: the proposed estimator (tanh, steepest slope k_a + k_b/alpha_min);
+    the CDE's sign law has no linear slope to check, only its k_a part. Returns None when
     stable, else a Refusal that names what would be stable (each alone): the smallest
     alpha_min, the largest k_a, the longest control period, or the designed gains.
     """
+    for name, bound, what in (('kb1', bounds[0], 'dv0/dt'), ('kb2', bounds[1], 'domega0/dt')):
+        if getattr(gains, name) < bound:
+            return Refusal(f'gains.estimator.{name}', f'must be >= sup|{what}| = {bound:.3g} '
+                           f'(Theorem 1), got {getattr(gains, name)}')
     consensus = 'normalised' if normalised else 'paper'
     designed = 'or leave gains.estimator out for gains designed for this graph and period'
     if normalised:
@@ -308,3 +342,25 @@ def _up(value: float) -> str:
     scale = 10.0 ** (math.floor(math.log10(value)) - 2)
     return f'{math.ceil(value / scale) * scale:.3g}'
 
+
+
+def check_leader_frame(leader: LeaderParams, duration: float, lateral: dict[int, float]
+                       ) -> Refusal | None:
+    """Refuse a leader-frame slot that the leader's tightest turn would stop or reverse.
+
+    ``lateral``: follower index -> its offset's y [m]. The slot's forward speed is
+    v0 (1 + kappa dy); it must stay above 0.2 v0 at every curvature kappa of the run.
+    """
+    if not lateral:
+        return None
+    low, high = curvature_range(leader, duration)
+    for i, dy in lateral.items():
+        worst = 1.0 + min(low * dy, high * dy)
+        if worst < 0.2:
+            return Refusal(f'followers[{i}].offset',
+                           f'in the leader frame, a lateral offset of {dy} m puts the slot '
+                           f'near or beyond the centre of the leader\'s tightest turn '
+                           f'(curvature {low:.3g} .. {high:.3g} 1/m; its speed falls to '
+                           f'{worst:.2f} v0): keep |offset[1]| below '
+                           f'{0.8 / max(abs(low), abs(high)):.3g} m or use the world frame')
+    return None

@@ -73,7 +73,7 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
                   leader: np.ndarray, leader_gain: np.ndarray, neighbours: np.ndarray,
                   weights: np.ndarray, offset: np.ndarray,
                   noise: np.ndarray | None = None,
-                  neighbour_age: np.ndarray | None = None, gap: int = 1,
+                  neighbour_age: np.ndarray | float | None = None, gap: int = 1,
                   leader_frame: np.ndarray | None = None) -> FollowerOutput:
     """Advance follower(s) by control step k in place and return what they publish.
 

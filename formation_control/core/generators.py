@@ -16,6 +16,7 @@ accepts; it leaves the gains out, so they are designed for its graph and period
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -180,7 +181,7 @@ def rotate(offsets: np.ndarray, angle: float) -> np.ndarray:
 
 
 def leader_section(kind: str, heading: float = 0.0, origin: tuple[float, float] = (0.0, 0.0),
-                   speed: float = 1.0, min_radius: float = 0.0) -> dict:
+                   speed: float = 1.0, min_radius: float = 0.0) -> dict[str, Any]:
     """Return a leader section of kind ``kind`` (one of TRAJECTORIES).
 
     Moderate paths: a 25 m circle, a sinusoid of 3 m amplitude at 0.15 rad/s (heading
@@ -206,9 +207,9 @@ def leader_section(kind: str, heading: float = 0.0, origin: tuple[float, float] 
     raise ValueError(f'unknown trajectory {kind!r}; choose one of {list(TRAJECTORIES)}')
 
 
-def _disturbance(rng: np.random.Generator) -> dict:
+def _disturbance(rng: np.random.Generator) -> dict[str, Any]:
     """Disturbances of the paper scenario's size: bias + amplitude sin(frequency t + phase)."""
-    def signal(bias: float, amp: tuple[float, float]) -> dict:
+    def signal(bias: float, amp: tuple[float, float]) -> dict[str, float]:
         return {'bias': float(rng.uniform(-bias, bias)), 'amplitude': float(rng.uniform(*amp)),
                 'frequency': float(rng.uniform(0.3, 0.8)),
                 'phase': float(rng.uniform(0.0, 2.0 * math.pi))}
@@ -222,7 +223,8 @@ def scenario_dict(followers: int, graph_kind: str = 'random', formation_kind: st
                   plant_substeps: int = 10, position_spread: float = 1.0,
                   heading_spread: float = 0.5, random_links: bool = False,
                   nearest: int = 3, extra_edges: int | None = None,
-                  leader: dict | None = None, name: str | None = None) -> dict:
+                  leader: dict[str, Any] | None = None, name: str | None = None
+                  ) -> dict[str, Any]:
     """Return a complete scenario (plain data) for a generated team; gains are left out.
 
     Offsets come from ``formation_kind``; in the ``world`` frame (the paper's) they are
@@ -247,8 +249,9 @@ def scenario_dict(followers: int, graph_kind: str = 'random', formation_kind: st
     min_radius = 3.0 * float(np.abs(shape[:, 1]).max()) if frame == 'leader' else 0.0
     if leader is None:
         leader = leader_section(trajectory, heading=heading, min_radius=min_radius)
-    params = LeaderParams(**{k: tuple(v) if isinstance(v, list) else v
-                             for k, v in leader.items()})
+    values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v
+                              for k, v in leader.items()}
+    params = LeaderParams(**values)
     start = leader_state(params, 0.0)
     world = rotate(shape, float(start[2]))
     offsets = shape if frame == 'leader' else world
