@@ -113,10 +113,16 @@ def test_designed_observer_is_the_papers_yaml_at_100_hz_and_stable_when_slower()
 @settings(max_examples=200, deadline=None)
 @given(own=st.floats(-5, 5), neighbours=st.lists(st.floats(-5, 5), min_size=0, max_size=6),
        weights=st.lists(st.floats(0.1, 3.0), min_size=6, max_size=6),
-       leader=st.floats(-5, 5), linked=st.booleans(), t=st.floats(0.0, 50.0))
+       leader=st.floats(-5, 5), linked=st.booleans(), t=st.floats(0.0, 50.0),
+       lost=st.lists(st.booleans(), min_size=7, max_size=7), configured=st.booleans())
 def test_every_designed_velocity_update_is_a_convex_combination(own, neighbours, weights,
-                                                                leader, linked, t):
-    """The nonlinear step itself (any error, any alpha(t)) stays in the hull of its inputs."""
+                                                                leader, linked, t, lost,
+                                                                configured):
+    """The nonlinear step itself (any error, any alpha(t)) stays in the hull of its inputs.
+
+    Also when messages were lost (``lost``): normalised by the configured weights, what was
+    not heard keeps its weight on the follower's own value.
+    """
     gains = designed_estimator()
     d = len(neighbours)
     est = np.zeros(5)
@@ -125,12 +131,17 @@ def test_every_designed_velocity_update_is_a_convex_combination(own, neighbours,
     nbr[:, 3] = nbr[:, 4] = neighbours
     lead = np.zeros(5)
     lead[3] = lead[4] = leader
-    gain = np.array(1.0 if linked else 0.0)
-    w = np.array(weights[:d])
+    w_all = np.array(weights[:d])
+    heard_nbr = ~np.array(lost[:d], dtype=bool) if configured else np.ones(d, bool)
+    heard_leader = linked and not (configured and lost[6])
+    gain = np.array(1.0 if heard_leader else 0.0)
+    w = np.where(heard_nbr, w_all, 0.0)
+    extra = {'degree': np.array(w_all.sum()), 'leader_link': np.array(1.0 if linked else 0.0)} \
+        if configured else {}
     err = estimator.consensus_error(est, nbr, w, lead, gain, normalise=True,
-                                    leader_share=gains.leader_share)
+                                    leader_share=gains.leader_share, **extra)
     new = estimator.estimator_step(est, estimator.estimator_rate(est, err, gains, t), PERIOD)
-    heard = [own, *neighbours] + ([leader] if linked else [])
+    heard = [own, *np.array(neighbours)[heard_nbr]] + ([leader] if heard_leader else [])
     for channel in (3, 4):
         assert min(heard) - 1e-12 <= new[channel] <= max(heard) + 1e-12
 

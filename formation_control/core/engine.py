@@ -63,6 +63,7 @@ def run(scn: Scenario, duration: float | None = None,
     rec = RunArrays.empty(steps, ids, scn.to_dict(), period)
     offsets = np.array([f.offset for f in scn.followers], dtype=float)
     frames = scn.leader_frame
+    degree = scn.adjacency.sum(axis=1)
     truth = initial_truth(np.array([f.initial_pose for f in scn.followers], dtype=float))
     coeffs = disturbance_coefficients(scn)
     inbox = TeamInbox(scn)
@@ -80,7 +81,8 @@ def run(scn: Scenario, duration: float | None = None,
         heard = inbox.inputs(k)
         out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (n, 5)),
                             heard.leader_gain, heard.neighbours, heard.weights, offsets, noise,
-                            neighbour_age=heard.ages, leader_frame=frames)
+                            neighbour_age=heard.ages, leader_frame=frames, degree=degree,
+                            leader_link=scn.leader_links)
         rec.info_age[k] = inbox.commit(k, heard, out.leader_estimate)
         rec.leader[k] = true_leader
         rec.truth[k] = truth
@@ -143,7 +145,9 @@ def run_batch(scn: Scenario, initial_poses: np.ndarray, disturbance_coeffs: np.n
         out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (m, n, 5)),
                             np.broadcast_to(heard.leader_gain, (m, n)), heard.neighbours,
                             np.broadcast_to(heard.weights, (m,) + heard.weights.shape),
-                            offsets, noise, neighbour_age=heard.ages, leader_frame=frames)
+                            offsets, noise, neighbour_age=heard.ages, leader_frame=frames,
+                            degree=np.broadcast_to(scn.adjacency.sum(axis=1), (m, n)),
+                            leader_link=np.broadcast_to(scn.leader_links, (m, n)))
         inbox.commit(k, heard, out.leader_estimate)
         slot = slot_positions(leader_state(scn.leader, t), offsets, frames)
         err = np.hypot(*(truth[..., :2] - slot).transpose(2, 0, 1))

@@ -16,9 +16,10 @@ tanh(e/alpha) becomes sign(e) and the proposed estimator turns into the CDE.
 
 Two choices of ours (docs/paper-notes.md, "Eqs 3-6"):
 
-- ``normalised`` consensus (the default): follower i divides its consensus error by the
-  total weight it heard this step, w_i = sum_j a_ij + a_i0, so that the error is its own
-  estimate minus the weighted average of what it heard. That is eq 4 with the per-follower
+- ``normalised`` consensus (the default): follower i divides its consensus error by its
+  total weight w_i = sum_j a_ij + a_i0, so that the error is its own estimate minus the
+  weighted average of its neighbours' and the leader's (what it did not hear this step
+  keeps its weight on its own estimate). That is eq 4 with the per-follower
   gains k_a/w_i, k_b and boundary layer w_i alpha; with T (k_a + k_b/alpha_min) <= 1 and
   T k_x <= 1 every sampled update is a convex combination of the follower's estimate, its
   neighbours' and the leader's, on any graph. A follower that hears the leader gives it
@@ -55,8 +56,8 @@ class EstimatorGains:
     ktheta: float = 5.0
     c: float = 1.0            # alpha(t) = exp(-c t)
     alpha_min: float = 0.1    # floor of alpha(t)
-    max_position_correction: float = 2.0    # bound of the eq 6 correction of x, y [m/s]
-    max_heading_correction: float = 2.0     # bound of the eq 6 correction of theta [rad/s]
+    max_position_correction: float = 4.0    # bound of the eq 6 correction of x, y [m/s]
+    max_heading_correction: float = 4.0     # bound of the eq 6 correction of theta [rad/s]
     leader_share: float = 0.9   # normalised consensus: the leader's least share at a linked i
 
 
@@ -67,15 +68,20 @@ def alpha(gains: EstimatorGains, t: float) -> float:
 
 def consensus_error(own: np.ndarray, neighbours: np.ndarray, weights: np.ndarray,
                     leader: np.ndarray, leader_gain: np.ndarray, normalise: bool = False,
-                    leader_share: float = 0.0) -> np.ndarray:
+                    leader_share: float = 0.0, degree: np.ndarray | None = None,
+                    leader_link: np.ndarray | None = None) -> np.ndarray:
     """Consensus errors of eqs 3 and 5 for every component.
 
     own (..., 5); neighbours (..., D, 5) the estimates heard from up to D neighbours;
     weights (..., D) their a_ij (0 pads absent neighbours); leader (..., 5) the leader
-    state where heard (any finite value where leader_gain is 0); leader_gain (...,) a_i0.
-    ``normalise``: divide by the total weight heard (0 where nothing was heard), after
-    raising a heard leader's weight to at least ``leader_share`` of that total, i.e. to
-    max(a_i0, d_i share / (1 - share)) with d_i the neighbours' weight heard.
+    state where heard (any finite value where leader_gain is 0); leader_gain (...,) a_i0
+    where the leader was heard, else 0.
+
+    ``normalise``: divide by the follower's total weight w_i = d_i + a'_i0, with its
+    configured ``degree`` d_i = sum_j a_ij and ``leader_link`` a_i0 (default: what was
+    heard) and a'_i0 = max(a_i0, d_i share / (1 - share)) (``leader_share``: a linked
+    follower gives the leader at least that share). What was not heard this step keeps its
+    weight on the follower's own value, so every update stays a convex combination.
     """
     diff = own[..., None, :] - neighbours
     diff[..., 2] = wrap(diff[..., 2])
@@ -84,12 +90,14 @@ def consensus_error(own: np.ndarray, neighbours: np.ndarray, weights: np.ndarray
     to_leader[..., 2] = wrap(to_leader[..., 2])
     heard = leader_gain > 0
     if normalise:
-        degree = weights.sum(axis=-1)
+        d = weights.sum(axis=-1) if degree is None else degree
+        link = leader_gain if leader_link is None else leader_link
         if leader_share > 0:
-            boost = leader_share / (1.0 - leader_share) * degree
-            leader_gain = np.where(heard, np.maximum(leader_gain, boost), 0.0)
-        total = degree + leader_gain
-        err = err + leader_gain[..., None] * np.where(heard[..., None], to_leader, 0.0)
+            link = np.where(link > 0, np.maximum(link, leader_share / (1.0 - leader_share) * d),
+                            0.0)
+        total = d + link
+        err = err + np.where(heard, link, 0.0)[..., None] * np.where(heard[..., None],
+                                                                      to_leader, 0.0)
         return err / np.where(total > 0, total, 1.0)[..., None]
     return err + leader_gain[..., None] * np.where(heard[..., None], to_leader, 0.0)
 

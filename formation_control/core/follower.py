@@ -74,7 +74,8 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
                   weights: np.ndarray, offset: np.ndarray,
                   noise: np.ndarray | None = None,
                   neighbour_age: np.ndarray | float | None = None, gap: int = 1,
-                  leader_frame: np.ndarray | None = None) -> FollowerOutput:
+                  leader_frame: np.ndarray | None = None, degree: np.ndarray | None = None,
+                  leader_link: np.ndarray | None = None) -> FollowerOutput:
     """Advance follower(s) by control step k in place and return what they publish.
 
     pose (S, 3) measured; leader (S, 5) leader state k (ignored where leader_gain is 0);
@@ -83,7 +84,9 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
     neighbour_age (S, D) how old each neighbour estimate is [s] (default: one period);
     gap: steps since this follower's previous step (more than 1 when inputs were lost in a
     realtime run: the observer predicts, and the own estimate is carried, over the gap);
-    leader_frame (S,) bool: whose offset is in the leader's frame (default: none).
+    leader_frame (S,) bool: whose offset is in the leader's frame (default: none);
+    degree, leader_link (S,): the configured sum_j a_ij and a_i0, the normalised
+    consensus's weights (default: those heard at this step).
     """
     period = scn.scenario.control_period
     t = k * period
@@ -122,7 +125,8 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
                                        else neighbour_age)
     error = estimator.consensus_error(own, heard, weights, leader, leader_gain,
                                       normalise=variant.consensus == 'normalised',
-                                      leader_share=g.estimator.leader_share)
+                                      leader_share=g.estimator.leader_share, degree=degree,
+                                      leader_link=leader_link)
     leader_rate = estimator.estimator_rate(own, error, g.estimator, t, variant.estimator)
 
     # 3. kinematic controller
@@ -170,6 +174,7 @@ class Follower:
         self.leader_link = float(spec.leader_link)
         self.offset = np.array(spec.offset, dtype=float)
         self.leader_frame = np.array(spec.offset_frame == 'leader')
+        self.degree = np.array(sum(self.neighbours.values()), dtype=float)
         self._state: FollowerState | None = None
         self._noise = noise_generator(scn, robot_id)
         self.step_index = -1
@@ -214,6 +219,7 @@ class Follower:
             noise = self._noise.normal(0.0, std, size=5)
         out = follower_step(self.scenario, self._state, k, pose, leader_arr, gain, values,
                             weights, self.offset, noise, neighbour_age=ages, gap=gap,
-                            leader_frame=self.leader_frame)
+                            leader_frame=self.leader_frame, degree=self.degree,
+                            leader_link=np.array(self.leader_link))
         self.step_index = k
         return out
