@@ -2,6 +2,7 @@
 
 ``simulate``, ``compare`` and ``report`` need no ROS: they run the in-process engine and
 read or write bags with the ``rosbags`` library (:mod:`formation_control.tools.study`);
+``scenario new`` writes a scenario for a generated team (:mod:`formation_control.tools.scenario`);
 ``params`` writes a ROS params file (it needs no running system). ``run`` and ``demo``
 start the ROS 2 nodes as separate processes over DDS (:mod:`formation_control.tools.run`);
 ``record``, ``replay`` and ``graph`` are one ROS 2 node each on a live system (rclpy is
@@ -19,7 +20,7 @@ from formation_control.core.config import ConfigError
 from formation_control.ros.names import EXIT_CONFIG, EXIT_INTERRUPTED, STORAGES
 from formation_control.ros.session import split_ros_args
 from formation_control.ros.share import default_config
-from formation_control.tools import study
+from formation_control.tools import scenario, study
 
 #: Subcommands that accept ROS arguments after ``--ros-args``.
 ROS_ARGS_COMMANDS = ('record', 'replay', 'graph')
@@ -100,6 +101,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--noise-std', type=float, default=0.05,
                    help='std of the Gaussian noise on communicated estimates')
     p.set_defaults(func=study.compare)
+
+    p = sub.add_parser('scenario', help='scenario files: new (a generated team)')
+    scenario_sub = p.add_subparsers(dest='scenario_command', required=True)
+    p = scenario_sub.add_parser('new', help='write a valid scenario for a generated team')
+    scenario.add_arguments(p)
+    p.set_defaults(func=scenario.new)
 
     p = sub.add_parser('report', help='metrics and figures from a bag')
     p.add_argument('bag', help='bag directory')

@@ -1,7 +1,8 @@
 """Metrics and tables from a :class:`RunArrays` (engine run or bag).
 
 Formation slot of follower ``i``: ``leader_xy - offset_i`` with ``offset_i`` the
-``offset`` of the scenario's follower entry with id ``i``. Position error is
+``offset`` of the scenario's follower entry with id ``i`` (turned by the leader's heading
+for an ``offset_frame: leader``). Position error is
 ``|truth_xy - slot|``. Tracking errors in the follower's body frame (paper eqs 30-31, the
 controller's own :func:`formation_control.core.kinematic.tracking_errors` fed with the
 true state and the true leader): ``[e_D, e_L] = R(-theta) (slot - truth_xy)``,
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from formation_control.core import kinematic
+from formation_control.core.leader import slot_positions
 from formation_control.core.recording import RunArrays
 
 #: Position error below which a follower counts as settled [m].
@@ -28,7 +30,8 @@ STEADY_AFTER_S = 5.0
 #: Length of the final window of the rms position error [s].
 LAST_WINDOW_S = 5.0
 #: Variant names in the order tables and legends list them.
-VARIANT_ORDER = ('proposed', 'cde', 'backstepping', 'smc', 'no_observer', 'comm_noise')
+VARIANT_ORDER = ('proposed', 'paper_gains', 'cde', 'backstepping', 'smc', 'no_observer',
+                 'comm_noise', 'noise_backstepping')
 _EPS_T = 1e-9
 
 
@@ -91,9 +94,23 @@ def offsets(run: RunArrays) -> np.ndarray:
     return out
 
 
+def leader_frame(run: RunArrays) -> np.ndarray:
+    """Return, per follower in ``robot_ids`` order, whether its offset is in the leader's frame.
+
+    The scenario's ``offset_frame`` of each follower entry (``world`` when absent).
+    """
+    followers = run.scenario.get('followers') if isinstance(run.scenario, dict) else None
+    frames = {int(e['id']): e.get('offset_frame', 'world') for e in followers or []
+              if isinstance(e, dict) and 'id' in e}
+    return np.array([frames.get(int(rid), 'world') == 'leader' for rid in run.robot_ids])
+
+
 def slots(run: RunArrays) -> np.ndarray:
-    """Return the formation slots ``(K, N, 2)``: ``leader_xy - offset_i``."""
-    return run.leader[:, None, :2] - offsets(run)[None, :, :]
+    """Return the formation slots ``(K, N, 2)``: ``leader_xy - offset_i``.
+
+    For an offset in the leader's frame: ``leader_xy - R(leader_theta) offset_i``.
+    """
+    return slot_positions(run.leader, offsets(run), leader_frame(run))
 
 
 def position_errors(run: RunArrays) -> np.ndarray:
@@ -107,8 +124,16 @@ def tracking_errors(run: RunArrays) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     ``(slot - truth_xy)`` rotated into the true heading frame (driving, lateral), and
     ``wrap(leader_theta - theta)``: eqs 30-31 on the true states.
     """
-    errors = kinematic.tracking_errors(run.leader[:, None, :], run.truth[..., :3],
-                                       offsets(run)[None, :, :])
+    reference = np.repeat(run.leader[:, None, :], run.followers, axis=1)
+    reference[..., :2] = slots(run)
+    turning = leader_frame(run)
+    if np.any(turning):     # a leader-frame slot heads along its own velocity
+        moving, _ = kinematic.slot_reference(run.leader[:, None, :],
+                                             np.zeros_like(run.leader[:, None, :]),
+                                             offsets(run)[None, :, :])
+        reference[..., 2] = np.where(turning, moving[..., 2], reference[..., 2])
+    errors = kinematic.tracking_errors(reference, run.truth[..., :3],
+                                       np.zeros((1, run.followers, 2)))
     return errors[..., 0], errors[..., 1], errors[..., 2]
 
 

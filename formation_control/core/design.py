@@ -61,6 +61,16 @@ class Rules:
 
 RULES = Rules()
 
+#: The paper's printed estimator gains (section 4: k_a = 15, k_b = 5), for its summed
+#: consensus (eq 3); k_x, c and alpha_min are not printed: these are config/paper.yaml's
+#: before the design (k_x = 20, c = 1, alpha_min = 0.2, the smallest floor the paper's
+#: triangle takes at 100 Hz), without the bound on eq 6's correction.
+PRINTED_ESTIMATOR = EstimatorGains(ka1=15.0, ka2=15.0, kb1=5.0, kb2=5.0, kx=20.0, ky=20.0,
+                                   ktheta=20.0, c=1.0, alpha_min=0.2,
+                                   max_position_correction=1e6, max_heading_correction=1e6)
+#: The paper's printed observer gains (section 4: c1 = 2, c2 = c3 = c4 = c5 = 5).
+PRINTED_OBSERVER = ObserverGains(c1=2.0, c2=5.0, c3=5.0, c4=5.0, c5=5.0)
+
 
 def design_estimator(period: float, dv_max: float, dw_max: float, rules: Rules = RULES,
                      weight: float = 1.0) -> EstimatorGains:

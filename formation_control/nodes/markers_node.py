@@ -21,6 +21,7 @@ A new scenario on /formation/scenario (another run) replaces the old one. Open
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -130,9 +131,17 @@ def _lines(ns: str, segments: list[tuple[Pose2D, Pose2D]], stamp: Time, frame_id
 
 
 def slot_of(scn: Scenario, robot_id: int, leader: Pose2D) -> tuple[float, float]:
-    """Position of follower ``robot_id``'s slot: leader position minus its offset (eq 30)."""
-    offset = scn.follower(robot_id).offset
-    return float(leader[0]) - float(offset[0]), float(leader[1]) - float(offset[1])
+    """Position of follower ``robot_id``'s slot: leader position minus its offset (eq 30).
+
+    An offset in the leader's frame (``offset_frame: leader``) turns with the leader's heading.
+    """
+    spec = scn.follower(robot_id)
+    x, y = float(leader[0]), float(leader[1])
+    dx, dy = float(spec.offset[0]), float(spec.offset[1])
+    if spec.offset_frame == 'leader':
+        c, s = math.cos(float(leader[2])), math.sin(float(leader[2]))
+        dx, dy = c * dx - s * dy, s * dx + c * dy
+    return x - dx, y - dy
 
 
 def formation_markers(scn: Scenario, leader: Pose2D | None, robots: Mapping[int, Pose2D],

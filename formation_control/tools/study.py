@@ -16,18 +16,25 @@ import time
 from pathlib import Path
 from typing import TextIO
 
+from formation_control.core import design
 from formation_control.core.config import ConfigError, positive
 from formation_control.core.params import Scenario, load_scenario
 from formation_control.core.recording import RunArrays
 
-#: The paper's comparisons (section 4): variant name -> changes to the scenario's variant.
+#: The paper's comparisons (section 4): variant name -> changes to the scenario's variant
+#: (``comm_noise_std`` None: filled in from --noise-std). ``noise_backstepping`` is the
+#: baseline under the same noise (figure 6D-F); ``paper_gains`` runs the paper's printed
+#: observer and estimator gains in its summed consensus (:func:`with_paper_gains`), so
+#: that the effect of our gain decisions shows side by side.
 VARIANTS: dict[str, dict] = {
     'proposed': {},
     'cde': {'estimator': 'cde'},
     'backstepping': {'controller': 'backstepping'},
     'smc': {'controller': 'smc'},
     'no_observer': {'observer': 'none'},
-    'comm_noise': {'comm_noise_std': None},   # filled in from --noise-std
+    'comm_noise': {'comm_noise_std': None},
+    'noise_backstepping': {'controller': 'backstepping', 'comm_noise_std': None},
+    'paper_gains': {'consensus': 'paper'},
 }
 
 
@@ -103,12 +110,29 @@ def simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def with_paper_gains(scn: Scenario) -> Scenario:
+    """Return ``scn`` with the paper's printed observer and estimator gains (eq 3's sum)."""
+    gains = dataclasses.replace(scn.gains, estimator=design.PRINTED_ESTIMATOR,
+                                observer=design.PRINTED_OBSERVER)
+    return scn.replace(gains=gains, variant=dataclasses.replace(scn.variant, consensus='paper'))
+
+
 def variant_scenarios(scn: Scenario, noise_std: float) -> dict[str, Scenario]:
-    """Return the paper's comparison variants of a scenario."""
+    """Return the paper's comparison variants of a scenario.
+
+    ``paper_gains`` is left out, with a note on stderr, when the printed gains cannot run
+    on the scenario (their sampled consensus is unstable on larger graphs).
+    """
     variants = {}
     for name, changes in VARIANTS.items():
-        if name == 'comm_noise':
-            changes = {'comm_noise_std': noise_std}
+        changes = {k: noise_std if v is None else v for k, v in changes.items()}
+        if name == 'paper_gains':
+            try:
+                variants[name] = with_paper_gains(scn)
+            except ConfigError as exc:
+                print(f'compare: no paper_gains variant: the printed gains are refused on '
+                      f'this scenario ({exc})', file=sys.stderr)
+            continue
         variants[name] = scn.with_variant(**changes) if changes else scn
     return variants
 
