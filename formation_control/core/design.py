@@ -54,7 +54,7 @@ class Rules:
     kb_min: float = 1.0
     c: float = 1.0                  # alpha(t) = max(exp(-c t), alpha_min)
     correction_speed: float = 4.0   # bound of eq 6's correction [m/s]
-    correction_turn: float = 4.0    # bound of eq 6's heading correction [rad/s]
+    correction_turn: float = 2.0    # bound of eq 6's heading correction [rad/s]
     leader_share: float = 0.9       # a linked follower's least weight on the leader
     observer_bandwidth: float = 12.0   # along-track observer poles at -w (at most 0.12 / T)
 

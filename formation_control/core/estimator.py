@@ -57,7 +57,7 @@ class EstimatorGains:
     c: float = 1.0            # alpha(t) = exp(-c t)
     alpha_min: float = 0.1    # floor of alpha(t)
     max_position_correction: float = 4.0    # bound of the eq 6 correction of x, y [m/s]
-    max_heading_correction: float = 4.0     # bound of the eq 6 correction of theta [rad/s]
+    max_heading_correction: float = 2.0     # bound of the eq 6 correction of theta [rad/s]
     leader_share: float = 0.9   # normalised consensus: the leader's least share at a linked i
 
 
