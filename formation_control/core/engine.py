@@ -21,7 +21,7 @@ from formation_control.core import model
 from formation_control.core.angles import roundtrip_yaw, wrap
 from formation_control.core.follower import follower_step, initial_state, noise_generator
 from formation_control.core.inbox import TeamInbox
-from formation_control.core.leader import leader_state
+from formation_control.core.leader import leader_state, slot_positions
 from formation_control.core.params import Scenario
 from formation_control.core.recording import RunArrays
 
@@ -62,6 +62,8 @@ def run(scn: Scenario, duration: float | None = None,
     n = len(ids)
     rec = RunArrays.empty(steps, ids, scn.to_dict(), period)
     offsets = np.array([f.offset for f in scn.followers], dtype=float)
+    frames = scn.leader_frame
+    degree = scn.adjacency.sum(axis=1)
     truth = initial_truth(np.array([f.initial_pose for f in scn.followers], dtype=float))
     coeffs = disturbance_coefficients(scn)
     inbox = TeamInbox(scn)
@@ -79,7 +81,8 @@ def run(scn: Scenario, duration: float | None = None,
         heard = inbox.inputs(k)
         out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (n, 5)),
                             heard.leader_gain, heard.neighbours, heard.weights, offsets, noise,
-                            neighbour_age=heard.ages)
+                            neighbour_age=heard.ages, leader_frame=frames, degree=degree,
+                            leader_link=scn.leader_links)
         rec.info_age[k] = inbox.commit(k, heard, out.leader_estimate)
         rec.leader[k] = true_leader
         rec.truth[k] = truth
@@ -122,6 +125,7 @@ def run_batch(scn: Scenario, initial_poses: np.ndarray, disturbance_coeffs: np.n
     steps = scn.steps if duration is None else int(round(duration / period)) + 1
     m, n = initial_poses.shape[:2]
     offsets = np.broadcast_to(np.array([f.offset for f in scn.followers], float), (m, n, 2))
+    frames = np.broadcast_to(scn.leader_frame, (m, n))
     truth = initial_truth(initial_poses.astype(float))
     inbox = TeamInbox(scn)
     std = scn.variant.comm_noise_std
@@ -141,9 +145,11 @@ def run_batch(scn: Scenario, initial_poses: np.ndarray, disturbance_coeffs: np.n
         out = follower_step(scn, state, k, pose, np.broadcast_to(leader, (m, n, 5)),
                             np.broadcast_to(heard.leader_gain, (m, n)), heard.neighbours,
                             np.broadcast_to(heard.weights, (m,) + heard.weights.shape),
-                            offsets, noise, neighbour_age=heard.ages)
+                            offsets, noise, neighbour_age=heard.ages, leader_frame=frames,
+                            degree=np.broadcast_to(scn.adjacency.sum(axis=1), (m, n)),
+                            leader_link=np.broadcast_to(scn.leader_links, (m, n)))
         inbox.commit(k, heard, out.leader_estimate)
-        slot = leader_state(scn.leader, t)[:2] - offsets
+        slot = slot_positions(leader_state(scn.leader, t), offsets, frames)
         err = np.hypot(*(truth[..., :2] - slot).transpose(2, 0, 1))
         if k >= steps - last5:
             sq_sum += err ** 2

@@ -4,7 +4,13 @@
 the reason: unknown or missing keys, wrong types, non-finite or non-positive values, a
 graph that is not connected or symmetric, no follower linked to the leader, H not
 positive definite (Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not
-stable when sampled, k_b below the leader's acceleration bound (Theorem 1).
+stable when sampled, k_b below the leader's acceleration bound (Theorem 1), a sampled
+consensus that is unstable (with the values that would be stable), a leader-frame slot
+that the leader's turns would make reverse.
+
+The ``gains`` section, and each of its groups, may be left out: a missing group is
+designed for the scenario's period, robot and leader (``core/design.py``); a group that
+is given is taken as it is and checked.
 """
 
 from __future__ import annotations
@@ -17,12 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from formation_control.core import config
+from formation_control.core import config, design
 from formation_control.core import graph as graph_mod
-from formation_control.core import observer as observer_mod
 from formation_control.core.config import ConfigError
 from formation_control.core.dynamic import DynamicGains
-from formation_control.core.estimator import ESTIMATORS, EstimatorGains
+from formation_control.core.estimator import CONSENSUS, ESTIMATORS, EstimatorGains
 from formation_control.core.kinematic import CONTROLLERS, KinematicGains
 from formation_control.core.leader import TRAJECTORIES, LeaderParams, acceleration_bounds
 from formation_control.core.model import DisturbanceParams, RobotParams, Sinusoid
@@ -49,6 +54,7 @@ class FollowerSpec:
     initial_pose: tuple[float, float, float]      # x, y, theta
     leader_link: float = 0.0                      # a_i0
     disturbance: DisturbanceParams = DisturbanceParams()
+    offset_frame: str = 'world'                   # world (the paper) | leader (turns with it)
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,7 @@ class Variant:
     controller: str = 'shunting'      # shunting | backstepping | smc
     observer: str = 'eso'             # eso | none (pose differences, no compensation)
     comm_noise_std: float = 0.0       # Gaussian noise on communicated estimates
+    consensus: str = 'normalised'     # normalised (weighted average) | paper (eq 3's sum)
 
 
 @dataclass(frozen=True)
@@ -69,6 +76,10 @@ class Gains:
     observer: ObserverGains
     kinematic: KinematicGains
     dynamic: DynamicGains
+
+
+#: Frames a follower's offset may be given in.
+FRAMES = ('world', 'leader')
 
 
 @dataclass(frozen=True)
@@ -93,6 +104,11 @@ class Scenario:
     def leader_links(self) -> np.ndarray:
         """a_i0 per follower."""
         return np.array([f.leader_link for f in self.followers], dtype=float)
+
+    @property
+    def leader_frame(self) -> np.ndarray:
+        """Per follower: is its offset in the leader's frame (bool)."""
+        return np.array([f.offset_frame == 'leader' for f in self.followers], dtype=bool)
 
     @property
     def steps(self) -> int:
@@ -156,12 +172,14 @@ class Scenario:
 #: Keys that may be left out (they take the dataclass default).
 OPTIONAL: dict[type, set[str]] = {
     Settings: {'name', 'seed', 'plant_substeps'},
-    FollowerSpec: {'leader_link', 'disturbance'},
+    FollowerSpec: {'leader_link', 'disturbance', 'offset_frame'},
+    RobotParams: {'wheel_torque_max', 'wheel_speed_max'},
     DisturbanceParams: {'delta1', 'delta2'},
     Sinusoid: {'bias', 'amplitude', 'frequency', 'phase'},
-    KinematicGains: {'smc_eta_v', 'smc_eta_omega'},
-    EstimatorGains: {'alpha_min'},
-    Variant: {'estimator', 'controller', 'observer', 'comm_noise_std'},
+    KinematicGains: {'smc_eta_v', 'smc_eta_omega', 'omega_max'},
+    EstimatorGains: {'alpha_min', 'max_position_correction', 'max_heading_correction',
+                     'leader_share'},
+    Variant: {'estimator', 'controller', 'observer', 'comm_noise_std', 'consensus'},
 }
 
 #: Keys a leader section may have, per trajectory.
@@ -234,7 +252,8 @@ def scenario_from_dict(data: Any) -> Scenario:
     config.mapping(data, '(top level)')
     sections = ['scenario', 'leader', 'robot', 'followers', 'graph', 'gains', 'variant']
     config.known_keys(data, sections)
-    config.required_keys(data, sections[:-1], what='section')
+    # gains (designed when left out) and variant are optional
+    config.required_keys(data, sections[:-2], what='section')
     settings = _build(Settings, data['scenario'], 'scenario')
     leader_data = data['leader']
     config.mapping(leader_data, 'leader')
@@ -252,9 +271,25 @@ def scenario_from_dict(data: Any) -> Scenario:
     config.known_keys(graph_data, ['adjacency'], 'graph')
     config.required_keys(graph_data, ['adjacency'], 'graph')
     adjacency = _adjacency(graph_data['adjacency'], len(followers))
-    gains = _build(Gains, data['gains'], 'gains')
     variant = _build(Variant, data.get('variant', {}), 'variant')
+    # the paper's consensus sums the errors: designed gains are divided by the largest w_i
+    weight = 1.0 if variant.consensus != 'paper' else \
+        max(1.0, float(np.max(adjacency.sum(axis=1) + [f.leader_link for f in followers])))
+    gains = _gains(data.get('gains', {}), settings, leader, robot, weight)
     return validate(Scenario(settings, leader, robot, followers, adjacency, gains, variant))
+
+
+def _gains(data: Any, settings: Settings, leader: LeaderParams, robot: RobotParams,
+           weight: float) -> Gains:
+    """Return the given gain groups, and the designed ones for the groups left out."""
+    config.mapping(data, 'gains')
+    hints = typing.get_type_hints(Gains)
+    config.known_keys(data, list(hints), 'gains')
+    designed = design.default_gains(settings.control_period, settings.duration, leader,
+                                    robot, weight)
+    groups: dict[str, Any] = {name: _build(kind, data[name], f'gains.{name}') if name in data
+                              else getattr(designed, name) for name, kind in hints.items()}
+    return Gains(**groups)
 
 
 def _adjacency(value: Any, n: int) -> np.ndarray:
@@ -275,25 +310,27 @@ def validate(s: Scenario) -> Scenario:
     _positive(st, 'scenario', ['duration', 'control_period', 'plant_substeps'])
     if st.control_period > st.duration:
         raise ConfigError('scenario.control_period', 'longer than the duration')
-    _positive(s.robot, 'robot', ['m1', 'm2', 'b', 'r'])
+    _positive(s.robot, 'robot', ['m1', 'm2', 'b', 'r', 'wheel_torque_max', 'wheel_speed_max'])
     _positive(s.robot, 'robot', ['d1', 'd2', 'c'], allow_zero=True)
     _validate_leader(s.leader)
-    _positive(s.gains.estimator, 'gains.estimator')
-    if s.gains.estimator.alpha_min > 1.0:
-        raise ConfigError('gains.estimator.alpha_min', 'must be at most 1 (alpha(0) = 1)')
+    _positive(s.gains.estimator, 'gains.estimator',
+              [f.name for f in dataclasses.fields(EstimatorGains) if f.name != 'leader_share'])
+    if not 0.0 <= s.gains.estimator.leader_share < 1.0:
+        raise ConfigError('gains.estimator.leader_share',
+                          f'must be in [0, 1), got {s.gains.estimator.leader_share}')
     _positive(s.gains.observer, 'gains.observer')
-    _positive(s.gains.kinematic, 'gains.kinematic', ['k1', 'k2', 'k3', 'A', 'B'])
+    _positive(s.gains.kinematic, 'gains.kinematic', ['k1', 'k2', 'k3', 'A', 'B', 'omega_max'])
     _positive(s.gains.kinematic, 'gains.kinematic', ['smc_eta_v', 'smc_eta_omega'],
               allow_zero=True)
     _positive(s.gains.dynamic, 'gains.dynamic')
     config.choice(s.variant.estimator, ESTIMATORS, 'variant.estimator')
     config.choice(s.variant.controller, CONTROLLERS, 'variant.controller')
     config.choice(s.variant.observer, OBSERVERS, 'variant.observer')
+    config.choice(s.variant.consensus, CONSENSUS, 'variant.consensus')
     _positive(s.variant, 'variant', ['comm_noise_std'], allow_zero=True)
     _validate_followers(s)
     _validate_graph(s)
-    _validate_observer(s)
-    _validate_estimator(s)
+    _validate_gains(s)
     return s
 
 
@@ -318,6 +355,12 @@ def _validate_followers(s: Scenario) -> None:
         seen[f.id] = i
         if f.leader_link < 0:
             raise ConfigError(f'followers[{i}].leader_link', f'must be >= 0, got {f.leader_link}')
+        config.choice(f.offset_frame, FRAMES, f'followers[{i}].offset_frame')
+    refusal = design.check_leader_frame(
+        s.leader, s.scenario.duration,
+        {i: f.offset[1] for i, f in enumerate(s.followers) if f.offset_frame == 'leader'})
+    if refusal is not None:
+        raise ConfigError(refusal.key, refusal.reason)
 
 
 def _validate_graph(s: Scenario) -> None:
@@ -344,57 +387,16 @@ def _validate_graph(s: Scenario) -> None:
                           f'(smallest eigenvalue {h_min:.3g}; Lemma 1)')
 
 
-def _validate_observer(s: Scenario) -> None:
-    if s.variant.observer != 'eso':
-        return
-    poles = observer_mod.continuous_poles(s.robot, s.gains.observer)
-    if poles.real.max() >= 0:
-        raise ConfigError('gains.observer', 'observer error dynamics A - K C are not Hurwitz '
-                          f'(largest real part of a pole {poles.real.max():.3g})')
-    radius = observer_mod.discrete_radius(s.robot, s.gains.observer, s.scenario.control_period)
-    if radius >= 1.0:
-        raise ConfigError('gains.observer', f'observer unstable when sampled at '
-                          f'control_period {s.scenario.control_period} s (spectral radius '
-                          f'{radius:.3g} >= 1); lower the gains or the period')
-
-
-def _validate_estimator(s: Scenario) -> None:
-    g = s.gains.estimator
-    dv, dw = acceleration_bounds(s.leader, s.scenario.duration)
-    if g.kb1 < dv:
-        raise ConfigError('gains.estimator.kb1', f'must be >= sup|dv0/dt| = {dv:.3g} '
-                          f'(Theorem 1), got {g.kb1}')
-    if g.kb2 < dw:
-        raise ConfigError('gains.estimator.kb2', f'must be >= sup|domega0/dt| = {dw:.3g} '
-                          f'(Theorem 1), got {g.kb2}')
-    period = s.scenario.control_period
-    slope = max(g.ka1 + g.kb1 / g.alpha_min, g.ka2 + g.kb2 / g.alpha_min)
-    if s.variant.estimator == 'proposed':
-        radius = consensus_radius(s.adjacency, s.leader_links, period * slope)
-        if radius >= 1.0:
-            raise ConfigError('gains.estimator.alpha_min',
-                              f'velocity consensus unstable when sampled at control_period '
-                              f'{period} s with neighbours one step old (spectral radius '
-                              f'{radius:.3g} >= 1 for slope k_a + k_b/alpha_min = {slope:.3g}); '
-                              f'raise alpha_min or lower k_a, k_b')
-    for name in ('kx', 'ky', 'ktheta'):
-        radius = consensus_radius(s.adjacency, s.leader_links, period * getattr(g, name))
-        if radius >= 1.0:
-            raise ConfigError(f'gains.estimator.{name}',
-                              f'position consensus unstable when sampled at control_period '
-                              f'{period} s (spectral radius {radius:.3g} >= 1)')
-
-
-def consensus_radius(adjacency: np.ndarray, leader_links: np.ndarray, gain_step: float
-                     ) -> float:
-    """Spectral radius of the sampled consensus with neighbours' values one step old.
-
-    x[k+1] = x[k] - g T ((D + diag a0) x[k] - A x[k-1]) for a gain g, ``gain_step`` = g T.
-    """
-    n = adjacency.shape[0]
-    own = np.eye(n) - gain_step * (np.diag(adjacency.sum(axis=1) + leader_links))
-    step = np.block([[own, gain_step * adjacency], [np.eye(n), np.zeros((n, n))]])
-    return float(np.abs(np.linalg.eigvals(step)).max())
+def _validate_gains(s: Scenario) -> None:
+    refusal = design.check_observer(s.robot, s.gains.observer, s.scenario.control_period) \
+        if s.variant.observer == 'eso' else None
+    refusal = refusal or design.check_estimator(
+        s.gains.estimator, s.adjacency, s.leader_links, s.scenario.control_period,
+        normalised=s.variant.consensus == 'normalised',
+        switching=s.variant.estimator == 'proposed',
+        bounds=acceleration_bounds(s.leader, s.scenario.duration))
+    if refusal is not None:
+        raise ConfigError(refusal.key, refusal.reason)
 
 
 def load_scenario(path: str | Path) -> Scenario:
