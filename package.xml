@@ -13,7 +13,11 @@
 
   <buildtool_depend>ament_python</buildtool_depend>
 
+  <!-- Every third-party import of formation_control/ (test/test_package_xml.py checks). -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -24,6 +28,14 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- rosbags (bag I/O, imported by every node) is not packaged for apt: this rosdep key
+       installs it with pip (pip install rosbags), so rosdep needs pip on the machine. -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- numba is optional: it compiles the plant's integrator, which runs in numpy (about
+       5x slower) without it. The rosdep key is apt's python3-numba (Debian and Ubuntu
+       only); elsewhere pip install numba. -->
+  <exec_depend>python3-numba</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
