@@ -103,3 +103,45 @@ def test_venv_lib_has_the_node_executables() -> None:
         assert (prefix / 'bin' / executable).is_file(), f'console script {executable}'
     for relative in SHARE_FILES:
         assert (prefix / relative).is_file(), relative
+
+
+def test_wheel_does_not_carry_the_colcon_cli_shim(wheel: Path) -> None:
+    # pip makes bin/formation-control from the entry point; a data file there would clash
+    assert 'bin/formation-control' not in _data_files(wheel)
+
+
+def test_colcon_style_install_puts_formation_control_on_path(tmp_path: Path) -> None:
+    """``setup.py install`` as colcon's ament_python build runs it (setuptools, no network).
+
+    colcon passes setup.cfg's ``install_scripts`` (``$base/lib/formation_control``), so the
+    console scripts land where ``ros2 run`` looks; colcon then puts ``PREFIX/bin`` on PATH
+    when it exists, which is where setup.py puts a shim for ``formation-control``.
+    """
+    pytest.importorskip('setuptools')
+    source = tmp_path / 'src'
+    shutil.copytree(ROOT, source, ignore=_COPY_IGNORE)
+    build, prefix = tmp_path / 'build', tmp_path / 'install'
+    build.mkdir()
+    env = dict(os.environ, PIP_NO_INDEX='1')
+    proc = subprocess.run(
+        [sys.executable, '-W', 'ignore', 'setup.py', 'egg_info', '--egg-base', str(build),
+         'build', '--build-base', str(build / 'build'), 'install', '--prefix', str(prefix),
+         '--record', str(build / 'install.log'), '--install-scripts',
+         f'$base/lib/{PACKAGE}', '--single-version-externally-managed', 'install_data'],
+        cwd=source, capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for executable in (*EXECUTABLES, 'formation-control'):
+        assert (prefix / 'lib' / PACKAGE / executable).is_file(), executable
+    shim = prefix / 'bin' / 'formation-control'
+    assert shim.is_file() and os.access(shim, os.X_OK), sorted(p.name for p in prefix.iterdir())
+    assert str(shim) in (build / 'install.log').read_text().split()    # uninstalled with it
+    site = prefix / 'lib' / f'python{sys.version_info.major}.{sys.version_info.minor}'
+    run = subprocess.run([str(shim), '--help'], capture_output=True, text=True, timeout=60,
+                         env=dict(os.environ, PYTHONPATH=str(site / 'site-packages')))
+    assert run.returncode == 0 and 'usage: formation-control' in run.stdout, run
+    # through a symlink too (e.g. from ~/bin)
+    link = tmp_path / 'formation-control'
+    link.symlink_to(shim)
+    assert subprocess.run([str(link), '--help'], capture_output=True, timeout=60,
+                          env=dict(os.environ, PYTHONPATH=str(site / 'site-packages'))
+                          ).returncode == 0
