@@ -234,6 +234,7 @@ class Result:
     returncode: int
     stdout: str
     stderr: str
+    elapsed_s: float = 0.0
 
     @property
     def output(self) -> str:
@@ -242,8 +243,8 @@ class Result:
 
     def __repr__(self) -> str:
         """Show the command, its status and its output (pytest prints it on a failure)."""
-        return (f'$ {shlex.join(self.argv)}\n(exit {self.returncode})\n--- stdout:\n'
-                f'{self.stdout}--- stderr:\n{self.stderr}')
+        return (f'$ {shlex.join(self.argv)}\n(exit {self.returncode} after '
+                f'{self.elapsed_s:.1f} s)\n--- stdout:\n{self.stdout}--- stderr:\n{self.stderr}')
 
 
 class Cli:
@@ -292,6 +293,7 @@ class Cli:
         """Run any command in this environment to its end (bounded)."""
         import pytest
 
+        started = time.monotonic()
         proc = subprocess.Popen(list(argv), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, env=self.env, cwd=cwd,
                                 start_new_session=True)
@@ -302,7 +304,7 @@ class Cli:
             stdout, stderr = proc.communicate()
             pytest.fail(f'still running after {timeout_s} s, stopped:\n'
                         f'{Result(list(argv), proc.returncode, stdout, stderr)!r}')
-        return Result(list(argv), proc.returncode, stdout, stderr)
+        return Result(list(argv), proc.returncode, stdout, stderr, time.monotonic() - started)
 
     def run_many(self, commands: Sequence[Sequence[str]], timeout_s: float = CALL_TIMEOUT_S,
                  spin_s: float = SPIN_TIME_S, parallel: int = 6) -> list[Result]:

@@ -394,6 +394,7 @@ def help_runs(ros2cli: Ros2, tmp_path_factory: pytest.TempPathFactory) -> dict[s
             return dict(zip(procs, pool.map(finish, procs.values()), strict=True))
 
 
+@pytest.mark.slow
 @issue12('node executables ignore --help (they start, or fail on a missing parameter)')
 @pytest.mark.parametrize('executable', NODE_EXECUTABLES)
 def test_node_help_lists_its_parameters(help_runs: dict[str, Exited], executable: str) -> None:
@@ -438,6 +439,7 @@ def wait_started_or_exited(domain_id: int, proc: subprocess.Popen, endpoint: tup
     return False
 
 
+@pytest.mark.slow
 @issue12('gains.kinematic.k1 = 1e9 is accepted at start (breaks convergence: |v| 37.8 m/s)')
 def test_follower_refuses_a_k1_that_breaks_convergence_at_start(ros2cli: Ros2, tmp_path: Path
                                                                 ) -> None:
@@ -502,6 +504,7 @@ def idle(ros2cli: Ros2, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Id
         yield Idle(cli, leader, follower, params)
 
 
+@pytest.mark.slow
 @issue12('`ros2 param set ... gains.kinematic.k1 3` silently retypes the parameter to integer')
 def test_integer_for_a_float_gain_is_converted_or_refused(idle: Idle) -> None:
     node, name = '/robot_1/follower', 'gains.kinematic.k1'
@@ -516,6 +519,7 @@ def test_integer_for_a_float_gain_is_converted_or_refused(idle: Idle) -> None:
         set_parameter(idle.cli, node, name, repr(DEFAULT_K1))
 
 
+@pytest.mark.slow
 @issue12('gains.kinematic.k1 = 1e9 is accepted at run time (the follower then outputs NaN)')
 def test_a_k1_that_breaks_convergence_is_refused_at_run_time(idle: Idle) -> None:
     node, name = '/robot_1/follower', 'gains.kinematic.k1'
@@ -525,6 +529,7 @@ def test_a_k1_that_breaks_convergence_is_refused_at_run_time(idle: Idle) -> None
     assert set_failed(result) and name in result.output, result
 
 
+@pytest.mark.slow
 @issue12('silent_from/silent_until can only be set together; `ros2 param set` refuses each')
 def test_one_end_of_the_leader_silence_window_can_be_set(idle: Idle) -> None:
     # from the default (-1, -1: never), one end at a time, the start first
@@ -541,6 +546,7 @@ def test_one_end_of_the_leader_silence_window_can_be_set(idle: Idle) -> None:
 GATE = 'ros2cli_test_gate'
 
 
+@pytest.mark.slow
 @issue12('/plant follower_timeout reports success at run time and does nothing')
 def test_plant_follower_timeout_is_effective_or_read_only(idle: Idle) -> None:
     from rclpy.qos import qos_profile_sensor_data
@@ -565,7 +571,7 @@ def test_plant_follower_timeout_is_effective_or_read_only(idle: Idle) -> None:
             pytest.fail(f'the plant did not start:\n{log_of(plant)}')
         os.kill(node_pid, signal.SIGSTOP)      # follower 1 silent from (about) now on
         stopped = time.monotonic()
-        watched = 8.0                          # > the default 2 s, < the 30 s just set
+        watched = 5.0                          # > the default 2 s, < the 30 s just set
         try:
             gave_up = probe.wait_values('/plant', lambda v: 'given_up_at_s:robot_1' in v,
                                         timeout_s=watched)
@@ -619,6 +625,7 @@ def team(ros2cli: Ros2, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Te
             probe.close()
 
 
+@pytest.mark.slow
 def test_node_list_shows_every_node(team: Team) -> None:
     def listed(result: Result) -> set[str]:
         return set(result.stdout.split())
@@ -636,6 +643,7 @@ def estimate_infos(team: Team) -> dict[int, Result]:
     return dict(zip(FOLLOWERS, results, strict=True))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('robot', FOLLOWERS)
 def test_topic_info_lists_exactly_the_graph_neighbours(
         team: Team, estimate_infos: dict[int, Result], robot: int) -> None:
@@ -651,26 +659,25 @@ def test_topic_info_lists_exactly_the_graph_neighbours(
 
 
 def echo_command(topic: str) -> tuple[str, ...]:
-    return ('topic', 'echo', '--once', '--no-lost-messages', '--timeout', '30', topic)
+    """``ros2 topic echo --once`` of an output, with its type (no wait to discover the type).
 
-
-def type_unknown(result: Result) -> bool:
-    """``ros2 topic echo`` gave up because the topic was not discovered during its spin."""
-    return 'Could not determine the type' in result.output
+    The QoS still adapts to the publisher once discovered; the latched scenario is asked
+    for transient local explicitly (a volatile reader would never get it).
+    """
+    qos = (('--qos-reliability', 'reliable', '--qos-durability', 'transient_local')
+           if topic == '/formation/scenario' else ())
+    return ('topic', 'echo', '--once', '--no-lost-messages', '--timeout', '30', *qos, topic,
+            OUTPUTS[topic])
 
 
 @pytest.fixture(scope='module')
 def echoes(team: Team) -> dict[str, Result]:
     """``ros2 topic echo --once`` of every output topic, ten at a time."""
-    results = dict(zip(OUTPUTS, team.cli.run_many([echo_command(t) for t in OUTPUTS],
+    return dict(zip(OUTPUTS, team.cli.run_many([echo_command(t) for t in OUTPUTS],
                                                   spin_s=1.0, parallel=10), strict=True))
-    for topic, result in results.items():
-        if type_unknown(result):                  # not discovered within --spin-time: again
-            results[topic] = team.cli.run_until(echo_command(topic),
-                                                lambda r: not type_unknown(r))
-    return results
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('topic', OUTPUTS)
 def test_topic_echo_once_returns_a_message(echoes: dict[str, Result], topic: str) -> None:
     result = echoes[topic]
@@ -686,6 +693,7 @@ def test_topic_echo_once_returns_a_message(echoes: dict[str, Result], topic: str
         assert yaml.safe_load(message['data'])['scenario']['name'] == 'path3', result
 
 
+@pytest.mark.slow
 @issue12('cmd_vel is stamped in `world`, not in the robot\'s body frame (REP 105)')
 def test_cmd_vel_is_stamped_in_the_robot_body_frame(echoes: dict[str, Result]) -> None:
     message = echoed_message(echoes['/robot_2/cmd_vel'])
@@ -694,6 +702,7 @@ def test_cmd_vel_is_stamped_in_the_robot_body_frame(echoes: dict[str, Result]) -
     assert message['header']['frame_id'].endswith('base_link'), message['header']
 
 
+@pytest.mark.slow
 def test_param_set_of_a_good_gain_takes_effect(team: Team) -> None:
     node, name = '/robot_2/follower', 'gains.kinematic.k1'
     before = team.probe.wait_values(node, lambda v: 'gain_updates' in v)
@@ -710,6 +719,7 @@ def test_param_set_of_a_good_gain_takes_effect(team: Team) -> None:
         set_parameter(team.cli, node, name, repr(DEFAULT_K1))
 
 
+@pytest.mark.slow
 def test_param_set_of_a_bad_gain_is_refused_with_the_reason(team: Team) -> None:
     node, name = '/robot_2/follower', 'gains.observer.c1'
     before = team.probe.wait_values(node, lambda v: 'gain_updates' in v)
@@ -721,6 +731,7 @@ def test_param_set_of_a_bad_gain_is_refused_with_the_reason(team: Team) -> None:
     assert team.probe.count(node, 'gain_updates') == int(before['gain_updates'])
 
 
+@pytest.mark.slow
 def test_param_dump_round_trips_into_params_file(ros2cli: Ros2, team: Team, tmp_path: Path
                                                  ) -> None:
     node = '/robot_1/follower'
@@ -820,6 +831,7 @@ def published(team: Team) -> dict[str, Published]:
             for name, (case, count, before) in cases.items()}
 
 
+@pytest.mark.slow
 @issue12('`ros2 topic pub` with default QoS into a node input never matches (inputs are '
          'transient local, /clock input reliable)')
 @pytest.mark.parametrize('case', PUB_CASES)
@@ -835,6 +847,7 @@ def test_topic_pub_into_an_input_is_delivered_and_counted(published: dict[str, P
         f'{run.result}')
 
 
+@pytest.mark.slow
 @issue12('/clock is reliable transient local depth 100 (a late subscriber gets 100 stale '
          'samples)')
 def test_clock_is_published_volatile(team: Team) -> None:
@@ -844,6 +857,7 @@ def test_clock_is_published_volatile(team: Team) -> None:
     assert qos['Durability'] == 'VOLATILE', qos
 
 
+@pytest.mark.slow
 @issue12('the plant\'s diagnostics sim_time_s is the wall-clock epoch')
 def test_plant_diagnostics_report_its_sim_time(team: Team) -> None:
     result = team.cli.run(
@@ -857,6 +871,7 @@ def test_plant_diagnostics_report_its_sim_time(team: Team) -> None:
     assert abs(sim_time - step * CONTROL_PERIOD_S) < 1.0, values
 
 
+@pytest.mark.slow
 @issue12('/plant duration reports success at run time and does nothing')
 def test_plant_duration_is_effective_or_read_only(team: Team) -> None:
     duration = TEAM_DURATION_S - 1.0          # still beyond the tests: the run goes on
@@ -870,6 +885,7 @@ def test_plant_duration_is_effective_or_read_only(team: Team) -> None:
                               f'{team.probe.latest["/plant"]["steps"]} steps, not {steps}')
 
 
+@pytest.mark.slow
 @issue12('/markers publish_rate reports success at run time and does nothing')
 def test_markers_publish_rate_is_effective_or_read_only(team: Team) -> None:
     from visualization_msgs.msg import MarkerArray
