@@ -7,17 +7,22 @@ Waiting is on the ROS graph (:func:`wait_for_endpoints`) or on a process, never 
 
 Domain ids come from ``DOMAIN_RANGE`` (102..232), disjoint from the 1..101 that
 test/test_dds_system.py and the orchestrator's default use, so runs of both in one pytest
-process never share a domain; the pid spreads concurrent pytest processes.
+process never share a domain. Each id is claimed with a lock file held until the process
+exits, as test_dds_system does, so concurrent pytest sessions on this machine (other
+checkouts included) never share one either: a foreign node in a test's domain shows up in
+``ros2 node list`` and ``ros2 topic info``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import itertools
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -34,12 +39,30 @@ DOMAIN_RANGE = (102, 232)
 REAP_GRACE_S = 20.0
 
 _counter = itertools.count()
+_domain_locks: list[int] = []        # open lock files: held until this process exits
 
 
 def next_domain_id() -> int:
-    """Return a ROS_DOMAIN_ID of its own for this test process and call."""
+    """Return a ROS_DOMAIN_ID that no other call here or concurrent session has.
+
+    The pid and a counter choose where to start looking; the first id whose lock file
+    (``formation_control_dds_domain_<id>.lock`` in the temp dir) can be locked is taken.
+    """
     low, high = DOMAIN_RANGE
-    return low + (os.getpid() * 7 + next(_counter) * 29) % (high - low + 1)
+    count = high - low + 1
+    start = os.getpid() * 7 + next(_counter) * 29
+    for offset in range(count):
+        domain_id = low + (start + offset) % count
+        path = Path(tempfile.gettempdir()) / f'formation_control_dds_domain_{domain_id}.lock'
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _domain_locks.append(fd)
+        return domain_id
+    raise RuntimeError(f'no free ROS domain id in {low}..{high}')
 
 
 def ros_env(tmp: Path, domain_id: int) -> dict[str, str]:
