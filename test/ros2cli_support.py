@@ -47,6 +47,8 @@ INSTALL_SCRIPT = Path('shared') / 'ros2cli' / 'install.sh'
 INSTALL_TIMEOUT_S = 600.0
 #: Wall seconds one ros2 call may take by default.
 CALL_TIMEOUT_S = 60.0
+#: Wall seconds a SIGKILLed process gets to be gone.
+KILL_WAIT_S = 5.0
 #: Default ``--spin-time``: how long a daemon-less ros2 call waits for discovery [s].
 SPIN_TIME_S = 2.0
 PACKAGE = 'formation_control'
@@ -222,7 +224,9 @@ def stop_session(proc: subprocess.Popen, grace_s: float = REAP_GRACE_S) -> int:
     if members:
         _signal_all(members, signal.SIGINT)
         _wait_exit(members, grace_s)
-        _signal_all(session_members(proc.pid), signal.SIGKILL)
+        left = session_members(proc.pid)
+        _signal_all(left, signal.SIGKILL)
+        _wait_exit(left, KILL_WAIT_S)        # a SIGKILL is delivered asynchronously
     return proc.wait()
 
 
