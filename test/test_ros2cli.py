@@ -542,6 +542,21 @@ def test_one_end_of_the_leader_silence_window_can_be_set(idle: Idle) -> None:
     assert window == [('Double', '1000000.0'), ('Double', '2000000.0')], window
 
 
+@pytest.mark.slow
+def test_recorder_node_runs_with_ros2_run_and_closes_its_bag(idle: Idle) -> None:
+    # `formation-control params` writes no /recorder section: scenario and bag on the line
+    cli = idle.cli
+    scenario = yaml.safe_load(idle.params.read_text())['/leader']['ros__parameters']['scenario']
+    bag = cli.tmp / 'recorder_bag'
+    recorder = ros2_run(cli, 'recorder', 'recorder_node', idle.params,
+                        '-p', f'scenario:={scenario}', '-p', f'bag:={bag}')
+    wait_for_endpoints(cli.domain_id, [('subscription', '/leader/state', '/recorder')],
+                       START_TIMEOUT_S, alive=[recorder])
+    status = cli.stop(recorder)
+    assert status == 0, log_of(recorder)
+    assert (bag / 'metadata.yaml').is_file(), (sorted(bag.iterdir()), log_of(recorder))
+
+
 #: Name of the probe node the plant waits for before its step 0 (``wait_for_clock_subscribers``).
 GATE = 'ros2cli_test_gate'
 
