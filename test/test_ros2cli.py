@@ -664,13 +664,19 @@ def test_topic_info_lists_exactly_the_graph_neighbours(
         team: Team, estimate_infos: dict[int, Result], robot: int) -> None:
     topic = f'/robot_{robot}/leader_estimate'
     wanted = {f'/robot_{i}/follower' for i in PATH_NEIGHBOURS[robot]}
+    publisher = f'/robot_{robot}/follower'
+
+    def complete(result: Result) -> bool:
+        """Every expected endpoint discovered (ros2cli learns them one by one)."""
+        found = endpoints_of(result)
+        return wanted <= found['SUBSCRIPTION'] and publisher in found['PUBLISHER']
+
     info = estimate_infos[robot]
-    if not wanted <= endpoints_of(info)['SUBSCRIPTION']:      # discovery still incomplete
-        info = team.cli.run_until(('topic', 'info', '-v', topic),
-                                  lambda r: wanted <= endpoints_of(r)['SUBSCRIPTION'])
+    if not complete(info):                    # the call's discovery was still incomplete
+        info = team.cli.run_until(('topic', 'info', '-v', topic), complete)
     found = endpoints_of(info)
     assert found['SUBSCRIPTION'] == wanted, info
-    assert found['PUBLISHER'] == {f'/robot_{robot}/follower'}, info
+    assert found['PUBLISHER'] == {publisher}, info
 
 
 def echo_command(topic: str) -> tuple[str, ...]:
