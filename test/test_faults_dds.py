@@ -164,10 +164,11 @@ class Probe:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       latched)
-        # transient local, as the plant offers it: a late match still gets the first steps
+        # volatile, as the plant offers it; the plant waits until it has matched this
+        # reader (wait_for_clock_subscribers) before step 0
         self.node.create_subscription(Clock, '/clock', self._on_clock, QoSProfile(
             depth=100, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            durability=DurabilityPolicy.VOLATILE))
 
     def _on_clock(self, msg: Any) -> None:
         self.clock_s = max(self.clock_s, msg.clock.sec + msg.clock.nanosec * 1e-9)

@@ -93,7 +93,7 @@ def test_lockstep_step_k_waits_for_pose_leader_and_the_neighbours_estimates_of_k
     box.offer(2, estimate(0, info=0.05, value=2.0), 1, 100)
     box.offer(3, estimate(1, info=0.07), 1, 100)               # of step 1: not the one wanted
     assert box.lockstep_inputs(1).awaited == [3]
-    assert box.left_out == {2: 1, 3: 1}                        # step 0 used no neighbour
+    assert box.left_out == {}            # step 0 wants no neighbour: none is left out
 
 
 def test_lockstep_uses_exactly_the_estimates_of_the_previous_step() -> None:
@@ -124,8 +124,10 @@ def test_a_source_given_up_on_is_no_longer_awaited_until_heard_again() -> None:
     box.give_up(selection.awaited)
     selection = box.lockstep_inputs(3)
     assert selection.awaited == []
-    assert selection.heard[3].step == 1                        # its newest usable estimate
+    assert 3 not in selection.heard                            # left out, not an older one
+    assert selection.heard[2].step == 2
     box.commit(3, selection)
+    assert box.left_out == {3: 1}
     assert box.silence() == ([3], False)
     assert box.heard_again(3) and not box.heard_again(3)
     assert box.silence() == ([], False)

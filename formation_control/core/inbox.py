@@ -10,10 +10,11 @@ pure function of the message, so which message a step uses is known in advance.
 
 - lockstep (:meth:`Inbox.lockstep_inputs`): step k is computed exactly when pose k, the
   leader's state k (if linked and the model lets it through) and the estimate each
-  neighbour's link names (:meth:`Link.wanted`) are held; what is missing is *awaited*. A
-  source given up on (:meth:`Inbox.give_up`, after the node's wall-clock timeout) is no
-  longer awaited: its newest usable message is used, or it is left out, until it is
-  heard again.
+  neighbour's link names (:meth:`Link.wanted`) are held; what is missing is *awaited*,
+  never replaced by an older message. A source given up on (:meth:`Inbox.give_up`: the
+  node saw its publisher leave the graph, or it was silent past the node's wall-clock
+  timeout) is no longer awaited: it is left out (counted in ``left_out``) until it is
+  heard again; a wanted message of it that is held is still used.
 - realtime (:meth:`Inbox.realtime_inputs`): step k is computed on pose k with the newest
   usable message of each source not older than ``max_age`` steps (``stale_after``).
 - staleness: a message older than ``max_age`` steps before the last step is dropped on
@@ -264,12 +265,8 @@ class Inbox:
             held = link.get(m)
             if held is not None:
                 heard[j] = Heard(held[0], m, held[1])
-            elif j in self.silent:
-                newest = link.take(k, self.max_age)
-                if newest is not None:
-                    heard[j] = Heard(newest[1], newest[0], newest[2])
-            else:
-                awaited.append(j)
+            elif j not in self.silent:
+                awaited.append(j)         # given up on: left out, never an older one
         return Selection(pose, leader, heard, awaited)
 
     def realtime_inputs(self, k: int, pose: np.ndarray) -> Selection:
@@ -293,7 +290,8 @@ class Inbox:
     def commit(self, k: int, selection: Selection) -> dict[int, float]:
         """Record that step k runs on ``selection``; return each used estimate's age [s].
 
-        Updates the information age, the left-out counts, and forgets what no later step
+        Updates the information age, the left-out counts (steps without a message the
+        rules wanted: given up on, or lost in realtime), and forgets what no later step
         can use.
         """
         gap = k - self.last_step if self.last_step >= 0 else 1
@@ -303,8 +301,10 @@ class Inbox:
             self.info_age, gap * self.period, selection.leader is not None,
             np.fromiter((h.info for h in heard.values()), float, len(heard)),
             np.fromiter(ages.values(), float, len(heard)), True))
-        missing = [j for j in self.neighbours if j not in selection.heard]
-        if self.leader is not None and selection.leader is None:
+        missing = [j for j, link in self.neighbours.items()
+                   if j not in selection.heard and link.wanted(k, self.max_age) is not None]
+        if (self.leader is not None and selection.leader is None
+                and self.leader.wanted(k, 0) == k):
             missing.insert(0, LEADER)
         for source in missing:
             self.left_out[source] = self.left_out.get(source, 0) + 1

@@ -10,10 +10,20 @@ The node only moves messages: each input is decoded and handed to the follower's
 (:class:`~formation_control.core.inbox.Inbox`: validation, holding, which message step k
 uses, staleness, information age; the engine uses the same rules), each step's inputs go
 to the core :class:`~formation_control.core.follower.Follower`, its outputs are encoded
-and published. What is left here is wall-clock time: in lockstep, a neighbour (or the
-leader) silent for ``neighbour_timeout`` wall seconds is given up on (left out of the
-consensus until it is heard again); in realtime, each pose is stepped at once and a step
-that ends after the plant's next tick counts as an overrun.
+and published. What is left here is wall-clock time and the graph:
+
+- before step 0 the follower waits until its step publishers have matched every reader
+  they serve (the plant on wheel_effort, each follower listening to its leader estimate);
+  only then does it subscribe its pose, which is what the plant waits for. So the inputs
+  are volatile and no message of the run is lost to a late match.
+- in lockstep, step k waits for exactly the messages it uses (its neighbours' estimates of
+  step k-1, the leader's state of step k); a source is given up on (left out of the
+  consensus until it is heard again, and reported) only when its publisher has left the
+  graph or it has been silent for ``neighbour_timeout`` wall seconds;
+- no step for ``stall_timeout`` wall seconds after step 0 (the plant gone, every input
+  gone): the node ends with one ERROR line and exit status EXIT_STALLED;
+- in realtime, each pose is stepped at once and a step that ends after the plant's next
+  tick counts as an overrun.
 
 With a fault file (parameter ``faults``, :mod:`formation_control.core.faults`) the inputs
 go through the fault model first. The gains (``gains.<section>.<name>``) can be set while
@@ -23,6 +33,8 @@ ConfigError's reason) and takes effect from the next step; the follower's state 
 
 from __future__ import annotations
 
+import json
+import sys
 import time
 from typing import Any
 
@@ -40,11 +52,15 @@ from formation_control.core.inputs import Accepted, Dropped, Incoming
 from formation_control.core.params import Scenario, gain_values, with_overrides
 from formation_control.ros import codec, health, parameters, runtime
 from formation_control.ros.names import (
+    EXIT_STALLED,
     FOLLOWER_NODE,
     FRAME_ID,
     LEADER_CHILD_FRAME,
     LEADER_TOPIC,
+    PLANT_NODE,
+    SUMMARY_PREFIX,
     estimate_topic,
+    follower_fqn,
     follower_namespace,
     period_ns,
     robot_frame,
@@ -54,10 +70,14 @@ from formation_control.ros.names import (
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import estimate_qos
+from formation_control.ros.qos import estimate_input_qos, estimate_qos
 
 #: How often the lockstep timeouts are checked [s] (wall).
 CHECK_PERIOD_S = 0.1
+#: How often the matching is checked before step 0 [s] (wall).
+MATCH_PERIOD_S = 0.02
+#: Default wall seconds without progress after which a node of the run gives up.
+STALL_TIMEOUT_S = 6.0
 
 #: Positive numbers that may be changed while running (sim or wall seconds).
 TUNABLE = {spec.name: spec for spec in (
@@ -71,6 +91,9 @@ TUNABLE = {spec.name: spec for spec in (
               'itself cut off (WARN)', config.positive),
     ParamSpec('future_tolerance', 1.0, 'sim seconds a stamp may be ahead of the node\'s sim '
               'time (later: dropped as future_stamp)', config.positive),
+    ParamSpec('stall_timeout', STALL_TIMEOUT_S, 'wall seconds without a step (after step 0) '
+              'after which the follower ends with an error (the plant or every input gone)',
+              config.positive),
 )}
 FAULTS = ParamSpec('faults', '', 'fault injection: network fault file applied to what this '
                    'follower receives (formation_control.core.faults); empty: none',
@@ -92,6 +115,10 @@ def warm_up(scn: Scenario, robot_id: int) -> None:
     leader = np.zeros(5) if follower.linked else None
     for k in range(2):
         follower.step(k, pose, leader, {})
+
+
+#: Prefix of a follower's one-line JSON summary on stdout (the orchestrator reports it).
+FOLLOWER_SUMMARY_PREFIX = SUMMARY_PREFIX.replace('PLANT', 'FOLLOWER')
 
 
 def _source_name(source: int) -> str:
@@ -132,6 +159,9 @@ class FollowerNode(FormationNode):
         self._steps_done = 0
         self.gain_updates = 0
         self._degraded: tuple = ()
+        self.ready = False                   # matched on every edge; pose subscribed
+        self.gone: set[int] = set()          # sources whose publisher left the graph
+        self._progress = time.monotonic()    # wall time of the last step (or of step 0)
 
         rid = self.robot_id
         self._effort_encoder = codec.WheelEffortEncoder()
@@ -139,9 +169,10 @@ class FollowerNode(FormationNode):
         self._state_encoder = codec.OdometryEncoder(robot_frame(rid))
         self._twist_encoder = codec.TwistEncoder()
         self._vector_encoder = codec.Vector3Encoder()
-        qos = estimate_qos(reliability)
+        qos = estimate_input_qos(reliability)
         self._effort_pub = self.stream_publisher(JointState, robot_topic(rid, 'wheel_effort'))
-        self._estimate_pub = self.stream_publisher(Odometry, estimate_topic(rid), qos=qos)
+        self._estimate_pub = self.stream_publisher(Odometry, estimate_topic(rid),
+                                                   qos=estimate_qos(reliability))
         self._cmd_pub = self.stream_publisher(TwistStamped, robot_topic(rid, 'cmd_vel'))
         self._state_pub = self.stream_publisher(Odometry, robot_topic(rid, 'state_estimate'))
         self._disturbance_pub = self.stream_publisher(
@@ -149,7 +180,11 @@ class FollowerNode(FormationNode):
         self.pose_topic = robot_topic(rid, 'pose')
         self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
-        self.stream_subscription(PoseStamped, self.pose_topic, self.on_pose)
+        # who reads what this follower publishes at each step: the graph's edges
+        self._readers = [
+            (self._effort_pub, ['/' + PLANT_NODE]),
+            (self._estimate_pub, [follower_fqn(j) for j in scn.robot_ids
+                                  if j != rid and rid in scn.neighbours_of(j)])]
         if self.linked:
             self.health.watch(LEADER_TOPIC)
             self.stream_subscription(Odometry, LEADER_TOPIC, self.on_leader)
@@ -157,8 +192,8 @@ class FollowerNode(FormationNode):
             self.health.watch(estimate_topic(j))
             self.stream_subscription(Odometry, estimate_topic(j),
                                      lambda msg, j=j: self.on_neighbour(j, msg), qos=qos)
-        if self.mode == 'lockstep':
-            self.steady_timer(CHECK_PERIOD_S, self._check_silent)
+        self._match_timer = self.steady_timer(MATCH_PERIOD_S, self._check_matched)
+        self.steady_timer(CHECK_PERIOD_S, self._check_progress)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         active = ' with network faults' if model.active else ''
@@ -215,6 +250,17 @@ class FollowerNode(FormationNode):
                                    + ', '.join(f'{k}={v}' for k, v in changes.items()))
         return scn, robot_id, neighbour_ids
 
+    # -- start --------------------------------------------------------------------------------
+    def _check_matched(self) -> None:
+        """Subscribe the pose once every reader of this follower's steps is matched."""
+        if self.unmatched_readers(self._readers):
+            return
+        self._match_timer.cancel()
+        self.ready = True
+        self._progress = time.monotonic()
+        self.stream_subscription(PoseStamped, self.pose_topic, self.on_pose)
+        self.get_logger().info('matched on every edge; subscribed to my pose')
+
     @property
     def step_index(self) -> int:
         """Last step computed (-1 before step 0)."""
@@ -262,6 +308,7 @@ class FollowerNode(FormationNode):
         if not self._counted(topic, verdict):
             return
         if self.inbox.heard_again(source):
+            self.gone.discard(source)
             what = 'the leader' if source == faults.LEADER else f'neighbour {source}'
             self.get_logger().warn(f'{what} is back at step {verdict.step}')
         if self.mode == 'lockstep':
@@ -286,18 +333,43 @@ class FollowerNode(FormationNode):
             if k + 1 in self.inbox.poses:
                 self._pose_arrived = time.monotonic()
 
-    def _check_silent(self) -> None:
-        if time.monotonic() - self._pose_arrived < self.neighbour_timeout:
-            return
+    def _check_progress(self) -> None:
+        """Give up on awaited sources that are gone or silent; end a stalled run."""
+        now = time.monotonic()
+        if self.mode == 'lockstep':
+            self._check_silent(now)
+        if (self.step_index >= 0 and self.exit_code is None
+                and now - self._progress > self.stall_timeout):
+            self.get_logger().error(
+                f'no progress: no step for {self.stall_timeout} s after step '
+                f'{self.step_index} (no pose from the plant); ending the run')
+            self.exit_code = EXIT_STALLED
+
+    def _check_silent(self, now: float) -> None:
         k = self.step_index + 1
         selection = self.inbox.lockstep_inputs(k)
         if selection is None or not selection.awaited:
             return
-        self.inbox.give_up(selection.awaited)
-        self.get_logger().error(
-            f'step {k}: nothing from {", ".join(map(_source_name, selection.awaited))} for '
-            f'{self.neighbour_timeout} s; going on without (left out of the consensus until '
-            'heard again)')
+        # gone: heard before, and no publisher left on the graph (the process exited)
+        gone = [s for s in selection.awaited if self.inbox.link(s).newest >= 0
+                and self.count_publishers(self._topic(s)) == 0]
+        if now - self._pose_arrived >= self.neighbour_timeout:
+            silent = [s for s in selection.awaited if s not in gone]
+        else:
+            silent = []
+        if not gone and not silent:
+            return
+        self.inbox.give_up(gone + silent)
+        self.gone.update(gone)
+        if gone:
+            self.get_logger().error(
+                f'step {k}: {", ".join(map(_source_name, gone))} left the graph (no '
+                'publisher); going on without (left out of the consensus until heard again)')
+        if silent:
+            self.get_logger().error(
+                f'step {k}: nothing from {", ".join(map(_source_name, silent))} for '
+                f'{self.neighbour_timeout} s; going on without (left out of the consensus '
+                'until heard again)')
         self._publish_if_changed()
         self._lockstep_steps()
 
@@ -318,6 +390,7 @@ class FollowerNode(FormationNode):
             raise RuntimeError(f'follower {self.robot_id}: crash_at_step={k} (an injected '
                                'crash, a test hook)')
         started = time.perf_counter()
+        self._progress = time.monotonic()
         ages = self.inbox.commit(k, selection)
         out = self.follower.step(k, selection.pose, selection.leader,
                                  {j: h.value for j, h in selection.heard.items()},
@@ -381,14 +454,18 @@ class FollowerNode(FormationNode):
         if leader_silent:
             reasons.append('the leader is silent')
         if silent:
-            reasons.append(f'neighbour(s) {silent} silent: left out of the consensus')
+            gone = sorted(j for j in silent if j in self.gone)
+            reasons.append(f'neighbour(s) {silent} silent: left out of the consensus'
+                           + (f' ({gone} left the graph)' if gone else ''))
         info_age = self.inbox.info_age
         cut_off = info_age > self.cutoff_after
         if cut_off:
             reasons.append(f'cut off from the leader: driving on its prediction '
                            f'({info_age:.2f} s since its estimate was tied to the leader)')
         level = health.WARN if reasons else health.OK
-        if self.step_index < 0:
+        if not self.ready:
+            message = 'waiting for its readers to match'
+        elif self.step_index < 0:
             message = 'waiting for step 0'
         else:
             message = '; '.join(reasons) if reasons else f'ok at step {self.step_index}'
@@ -396,6 +473,7 @@ class FollowerNode(FormationNode):
             ('robot_id', self.robot_id), ('mode', self.mode), ('step', self.step_index),
             ('linked', self.linked), ('neighbours', self.neighbour_ids),
             ('silent_neighbours', silent), ('leader_silent', leader_silent),
+            ('gone', sorted(map(_source_name, self.gone))),
             ('cut_off', cut_off), ('leader_info_age_s', info_age),
             ('overruns', self.overruns), ('skipped_steps', self.step_gaps),
             ('step_time_ms_max', self._step_ms_max),
@@ -413,7 +491,12 @@ class FollowerNode(FormationNode):
         return level, message, values
 
     def close(self) -> None:
-        """Log what was dropped, left out or skipped during the run, if anything."""
+        """Log what was dropped, left out or skipped; print the one-line JSON summary."""
+        left_out = {self._topic(source): n for source, n in self.inbox.left_out.items() if n}
+        summary = {'robot_id': self.robot_id, 'step': self.step_index, 'left_out': left_out,
+                   'gone': sorted(map(_source_name, self.gone))}
+        sys.stdout.write(FOLLOWER_SUMMARY_PREFIX + json.dumps(summary, sort_keys=True) + '\n')
+        sys.stdout.flush()
         counts: dict[str, Any] = {f'dropped ({cause})': n
                                   for cause, n in self.health.drops.items() if n}
         if self.step_gaps:

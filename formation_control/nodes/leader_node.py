@@ -3,7 +3,14 @@
 On /clock stamped ``t_k`` it publishes /leader/state (nav_msgs/Odometry: x, y, yaw
 quaternion, twist linear.x = v, angular.z = omega) of ``core.leader.leader_state`` at
 ``t = k * control_period``, the same value ``core.engine.leader_message`` feeds the
-engine. Driven by a /clock subscription (not a timer), in both modes.
+engine. Driven by a /clock subscription (not a timer), in both modes: a reliable one
+(the plant's ticks, none lost) and a best-effort one (a /clock as rosbag2's player and
+rclcpp's ``ClockQoS`` publish it, or a replay); a tick seen twice is used once. The
+reliable one is created only once /leader/state has matched every linked follower's
+subscription, and the plant waits for it before step 0, so no state of the run is lost to
+a late match.
+No tick for ``stall_timeout`` wall seconds after the first: one ERROR line, exit status
+EXIT_STALLED.
 
 Fault injection: with ``silent_from`` <= t < ``silent_until`` (sim seconds; both may be
 set while running) it publishes nothing, as a leader whose radio went down would; the
@@ -14,6 +21,7 @@ linked followers then drive on their prediction of the leader and report it. Hea
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 from nav_msgs.msg import Odometry
@@ -27,14 +35,20 @@ from formation_control.core.leader import leader_state
 from formation_control.ros import codec, health, parameters, runtime
 from formation_control.ros.names import (
     CLOCK_TOPIC,
+    EXIT_STALLED,
     LEADER_CHILD_FRAME,
     LEADER_NODE,
     LEADER_TOPIC,
+    follower_fqn,
     period_ns,
     step_of,
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
+from formation_control.ros.qos import clock_best_effort_qos
+
+#: How often the matching (before the first tick) and the stall are checked [s] (wall).
+CHECK_PERIOD_S = 0.02
 
 #: Default of ``silent_from`` / ``silent_until``: no silence.
 NEVER = -1.0
@@ -43,7 +57,10 @@ SILENT_FROM = ParamSpec('silent_from', NEVER, 'fault injection: sim second from 
                         'leader publishes nothing (-1: never)', config.number)
 SILENT_UNTIL = ParamSpec('silent_until', NEVER, 'fault injection: sim second from which it '
                          'publishes again', config.number)
-SETTABLE = {spec.name: spec for spec in (SILENT_FROM, SILENT_UNTIL)}
+STALL_TIMEOUT = ParamSpec('stall_timeout', 6.0, 'wall seconds without a /clock tick (after '
+                          'the first) after which the leader ends with an error',
+                          config.positive)
+SETTABLE = {spec.name: spec for spec in (SILENT_FROM, SILENT_UNTIL, STALL_TIMEOUT)}
 
 
 def silence_window(silent_from: float, silent_until: float) -> tuple[float, float] | None:
@@ -72,6 +89,7 @@ class LeaderNode(FormationNode):
         self.period = scn.scenario.control_period
         self.period_ns = period_ns(self.period)
         self.silence = silence_window(self.declare(SILENT_FROM), self.declare(SILENT_UNTIL))
+        self.stall_timeout = self.declare(STALL_TIMEOUT)
         self.last_step = -1
         self.published = 0
         self.withheld = 0
@@ -79,12 +97,34 @@ class LeaderNode(FormationNode):
         self._pub = self.stream_publisher(Odometry, LEADER_TOPIC)
         self.health = health.Health(self, 'leader', self._status)
         self.health.watch(CLOCK_TOPIC)
-        self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock)
+        self._readers = [(self._pub, [follower_fqn(f.id) for f in scn.followers
+                                      if f.leader_link > 0])]
+        self.ready = False
+        self._ticked = 0.0                  # wall time of the last tick
+        self._timer = self.steady_timer(CHECK_PERIOD_S, self._check)
+        self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock,
+                                 qos=clock_best_effort_qos())
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         if self.silence is not None:
             self.get_logger().warn(f'fault injection: silent from {self.silence[0]} s to '
                                    f'{self.silence[1]} s (sim time)')
+
+    def _check(self) -> None:
+        """Subscribe /clock reliably once matched; then watch for a stall."""
+        now = time.monotonic()
+        if not self.ready:
+            if self.unmatched_readers(self._readers):
+                return
+            self.ready = True
+            self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock)
+            self.get_logger().info('matched every linked follower; subscribed to /clock '
+                                   '(reliable)')
+        elif (self.last_step >= 0 and self.exit_code is None
+              and now - self._ticked > self.stall_timeout):
+            self.get_logger().error(f'no progress: no /clock tick for {self.stall_timeout} s '
+                                    f'after step {self.last_step}; ending the run')
+            self.exit_code = EXIT_STALLED
 
     def silent_at(self, t: float) -> bool:
         """Whether the leader withholds its state at sim time ``t``."""
@@ -100,6 +140,7 @@ class LeaderNode(FormationNode):
         if k <= self.last_step:
             return      # a repeat (transient-local history) or a clock that went back
         self.last_step = k
+        self._ticked = time.monotonic()
         if self.silent_at(k * self.period):
             self.withheld += 1
             return
@@ -119,8 +160,10 @@ class LeaderNode(FormationNode):
         return parameters.verdict(lambda: self._window_after(params))
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
-        if any(p.name in SETTABLE for p in params):
+        if any(p.name in (SILENT_FROM.name, SILENT_UNTIL.name) for p in params):
             self.silence = self._window_after(params)
+        changes = parameters.check_changes(SETTABLE, params)
+        self.stall_timeout = changes.get(STALL_TIMEOUT.name, self.stall_timeout)
 
     def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
         silent = self.last_step >= 0 and self.silent_at(self.last_step * self.period)

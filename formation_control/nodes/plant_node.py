@@ -6,14 +6,20 @@ true disturbance, all stamped ``t_k``. Pacing:
 - lockstep: publish step k, wait until every live follower's wheel effort stamped ``t_k``
   has arrived, integrate to k+1 (``core.model.integrate`` with ``wheel_to_body`` of the
   efforts, exactly as ``core.engine.run``), repeat. A follower silent for
-  ``follower_timeout`` wall seconds is no longer waited for (its last effort is held).
+  ``follower_timeout`` wall seconds, or whose wheel_effort publisher has left the graph,
+  is no longer waited for (its last effort is held). No follower left: the run ends with
+  one ERROR line and exit status EXIT_STALLED, as it does after ``stall_timeout`` wall
+  seconds without a step.
 - realtime: a wall-clock timer at the control period; each tick integrates with the
   latest effort of each follower (zero-order hold); an effort of step k-1 that has not
   arrived by tick k is a deadline miss.
 
 Before step 0 it waits on the ROS graph until every expected endpoint is there (see
-:meth:`PlantNode.missing_endpoints`), then runs the scenario's steps (or ``duration``) and
-exits 0, printing a one-line JSON summary on stdout.
+:meth:`PlantNode.missing_endpoints`; a follower subscribes its pose, the leader /clock
+reliably, only once their own step publishers have matched their readers) and until its
+own step publishers have matched every reader on the graph; the inputs are volatile, so
+this, not history, is what keeps step 0 from being lost. Then it runs the scenario's
+steps (or ``duration``) and exits 0, printing a one-line JSON summary on stdout.
 
 Efforts are validated by the input validator (:mod:`formation_control.core.inputs`:
 malformed, non-finite, implausible, out of order, far future, stale: dropped and counted by
@@ -46,6 +52,7 @@ from formation_control.ros.names import (
     CLOCK_TOPIC,
     EXIT_GRAPH_TIMEOUT,
     EXIT_OK,
+    EXIT_STALLED,
     LEADER_NODE,
     LEADER_TOPIC,
     PLANT_NODE,
@@ -61,7 +68,7 @@ from formation_control.ros.names import (
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import scenario_qos
+from formation_control.ros.qos import clock_qos, scenario_qos
 
 #: How often the graph (before step 0) and the follower timeouts are checked [s].
 CHECK_PERIOD_S = 0.02
@@ -78,6 +85,8 @@ GRAPH_TIMEOUT = ParamSpec('graph_timeout', 60.0, 'wall seconds to wait for the R
 FOLLOWER_TIMEOUT = ParamSpec('follower_timeout', 2.0, 'lockstep: wall seconds after which a '
                              'silent follower is no longer waited for (its last effort is '
                              'held)', config.positive)
+STALL_TIMEOUT = ParamSpec('stall_timeout', 6.0, 'wall seconds without a step (after step 0) '
+                          'after which the plant ends the run with an error', config.positive)
 
 
 class PlantNode(FormationNode):
@@ -95,6 +104,7 @@ class PlantNode(FormationNode):
         self.clock_subscribers = [n for n in self.declare(WAIT_FOR_CLOCK_SUBSCRIBERS) if n]
         self.graph_timeout = self.declare(GRAPH_TIMEOUT)
         self.follower_timeout = self.declare(FOLLOWER_TIMEOUT)
+        self.stall_timeout = self.declare(STALL_TIMEOUT)
 
         self.scn: Scenario = scn
         self.ids = scn.robot_ids
@@ -125,7 +135,7 @@ class PlantNode(FormationNode):
         self._vector_encoder = codec.Vector3Encoder()
         # the core compiles its integrator on first use: before the graph, not in step 0
         self._integrate()
-        self._clock_pub = self.stream_publisher(ClockMsg, CLOCK_TOPIC)
+        self._clock_pub = self.stream_publisher(ClockMsg, CLOCK_TOPIC, qos=clock_qos())
         self._scenario_pub = self.create_publisher(String, SCENARIO_TOPIC, scenario_qos())
         self._flush_publishers.append(self._scenario_pub)
         self._pose_pubs = [self.stream_publisher(PoseStamped, robot_topic(i, 'pose'))
@@ -191,6 +201,17 @@ class PlantNode(FormationNode):
                 seen[key] = {fqn(info.node_name, info.node_namespace) for info in infos}
             if node not in seen[key]:
                 missing.append(f'{kind} of node {node!r} on {topic}')
+        # the leader's TimeSource reads /clock from the start (best effort): its reliable
+        # subscription is the one that says its state publisher has matched
+        leader = '/' + LEADER_NODE
+        if not missing and self.readers_present(CLOCK_TOPIC, [leader], reliable=True):
+            missing.append(f'reliable subscription of node {leader!r} on {CLOCK_TOPIC}')
+        if not missing:
+            pubs = [self._clock_pub, *self._pose_pubs]
+            if self.wait_for_recorder:
+                pubs += [*self._truth_pubs, *self._disturbance_pubs]
+            missing += [f'{pub.topic_name}: {n} reader(s) not matched yet'
+                        for pub in pubs if (n := self.unmatched(pub))]
         return missing
 
     def _check(self) -> None:
@@ -207,6 +228,14 @@ class PlantNode(FormationNode):
             return
         if self.mode == 'lockstep' and self.exit_code is None:
             self._check_silent(now)
+            if self.exit_code is None and now - self._step_published_at > self.stall_timeout:
+                self._stop(f'no progress: no step for {self.stall_timeout} s after step '
+                           f'{self.k}')
+
+    def _stop(self, reason: str) -> None:
+        """End the run with an error (summary printed): it cannot go on."""
+        self.get_logger().error(f'{reason}; ending the run at step {self.k} of {self.steps}')
+        self._finish(EXIT_STALLED, reason)
 
     def _start(self, now: float) -> None:
         self.get_logger().info(f'graph complete after {now - self._started_wait:.2f} s; '
@@ -279,6 +308,9 @@ class PlantNode(FormationNode):
     def _advance_if_complete(self) -> None:
         if self._awaited:
             return
+        if not any(self.live):
+            self._stop('no follower left (every one gone or silent)')
+            return
         k = self.k
         if k + 1 >= self.steps:
             self._finish()
@@ -287,10 +319,27 @@ class PlantNode(FormationNode):
         self._publish_step(k + 1)
 
     def _check_silent(self, now: float) -> None:
-        if self.k < 0 or now - self._step_published_at < self.follower_timeout:
+        if self.k < 0 or not self._awaited:
             return
-        silent = sorted(self._awaited)
+        # gone: its wheel_effort publisher has left the graph (the process exited)
+        gone = sorted(n for n in self._awaited
+                      if self.count_publishers(self._effort_topics[n]) == 0)
+        for n in gone:
+            self.live[n] = False
+            self.timed_out[self.ids[n]] = self.k * self.period
+            self._awaited.discard(n)
+        if gone:
+            self.get_logger().error(
+                f'follower(s) {[self.ids[n] for n in gone]} left the graph (no wheel_effort '
+                f'publisher) at step {self.k}; no longer waiting for them')
+        if now - self._step_published_at < self.follower_timeout:
+            silent = []
+        else:
+            silent = sorted(self._awaited)
         if not silent:
+            if gone:
+                self.health.publish()
+                self._advance_if_complete()
             return
         for n in silent:
             self.live[n] = False
@@ -319,9 +368,9 @@ class PlantNode(FormationNode):
         self.truth = self._integrate()
         self._publish_step(k + 1)
 
-    def _finish(self) -> None:
+    def _finish(self, exit_code: int = EXIT_OK, failure: str | None = None) -> None:
         wall = time.monotonic() - self._run_started
-        sim = (self.steps - 1) * self.period
+        sim = (self.steps - 1 if failure is None else max(self.k, 0)) * self.period
         summary = {
             'mode': self.mode,
             'steps': self.steps,
@@ -333,7 +382,10 @@ class PlantNode(FormationNode):
             'dropped_efforts': dict(zip(map(str, self.ids), self.dropped, strict=True)),
             'not_waited_for': [rid for rid, live in zip(self.ids, self.live, strict=True)
                                if not live],
+            'last_step': self.k,
         }
+        if failure is not None:
+            summary['failure'] = failure
         if self._latencies_ms:
             p50, p99 = np.percentile(self._latencies_ms, [50, 99])
             summary['latency_ms'] = {'p50': float(p50), 'p99': float(p99),
@@ -341,15 +393,16 @@ class PlantNode(FormationNode):
         misses = ''
         if self.mode == 'realtime':
             misses = f', deadline misses {summary["deadline_misses"]}'
-        self.get_logger().info(f'done: {self.steps} steps, {sim:.3f} s sim in {wall:.3f} s '
-                               f'wall (real-time factor {sim / max(wall, 1e-9):.3g}){misses}')
+        if failure is None:
+            self.get_logger().info(f'done: {self.steps} steps, {sim:.3f} s sim in {wall:.3f} s '
+                                   f'wall (real-time factor {sim / max(wall, 1e-9):.3g}){misses}')
         sys.stdout.write(SUMMARY_PREFIX + json.dumps(summary, sort_keys=True) + '\n')
         sys.stdout.flush()
         if self._tick_timer is not None:
             self._tick_timer.cancel()
         self._check_timer.cancel()
         self.summary = summary
-        self.exit_code = EXIT_OK
+        self.exit_code = exit_code
 
     def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
         """Level, message and values of the plant's /diagnostics status."""
@@ -361,6 +414,9 @@ class PlantNode(FormationNode):
         level = health.WARN if given_up else health.OK
         state = 'done' if self.exit_code is not None else 'running'
         message = f'{state} at step {self.k} of {self.steps}'
+        failure = (self.summary or {}).get('failure')
+        if failure is not None:
+            level, message = health.ERROR, f'failed at step {self.k}: {failure}'
         if given_up:
             message += f'; no longer waiting for follower(s) {given_up}'
         values: list[tuple[str, Any]] = [

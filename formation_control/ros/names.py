@@ -169,6 +169,10 @@ EXIT_FAILED = 1
 EXIT_CONFIG = 2
 #: The plant's ROS graph never became complete.
 EXIT_GRAPH_TIMEOUT = 3
+#: The run could not go on: no follower left, or no progress for ``stall_timeout``.
+EXIT_STALLED = 4
+#: The ROS domain is taken: other ROS nodes live on it, or another run of ours holds it.
+EXIT_DOMAIN_BUSY = 5
 #: Stopped by SIGINT / SIGTERM (a command).
 EXIT_INTERRUPTED = 130
 

@@ -12,15 +12,18 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 
 from formation_control.core.params import Scenario
 from formation_control.ros import parameters
-from formation_control.ros.names import NS_PER_S
+from formation_control.ros.names import NS_PER_S, fqn
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import STREAM_DEPTH, stream_qos
+from formation_control.ros.qos import STREAM_DEPTH, compatible, input_qos, stream_qos
+
+#: ``(publisher, nodes)``: the nodes (fully qualified names) expected to read a publisher.
+Reader = tuple[Publisher, list[str]]
 
 
 class FormationNode(Node):
@@ -71,11 +74,46 @@ class FormationNode(Node):
 
     def stream_subscription(self, msg_type: type, topic: str, callback: Callable[[bytes], None],
                             qos: QoSProfile | None = None) -> Subscription:
-        """Create a raw subscription (the callback gets CDR bytes) with ``stream_qos``."""
+        """Create a raw subscription (the callback gets CDR bytes) with ``input_qos``."""
         return self.create_subscription(msg_type, topic, callback,
-                                        qos or stream_qos(STREAM_DEPTH), raw=True,
+                                        qos or input_qos(STREAM_DEPTH), raw=True,
                                         event_callbacks=SubscriptionEventCallbacks(
                                             use_default_callbacks=False))
+
+    # -- matching (before step 0) ------------------------------------------------------------
+    def readers_present(self, topic: str, nodes: list[str], reliable: bool = False
+                        ) -> list[str]:
+        """Return those of ``nodes`` (fully qualified) without a subscription on ``topic``.
+
+        ``reliable``: only a reliable subscription counts (not rclpy's best-effort
+        TimeSource on /clock).
+        """
+        present = {fqn(info.node_name, info.node_namespace)
+                   for info in self.get_subscriptions_info_by_topic(topic)
+                   if not reliable or info.qos_profile.reliability == ReliabilityPolicy.RELIABLE}
+        return [node for node in nodes if node not in present]
+
+    def unmatched(self, pub: Publisher) -> int:
+        """Readers on the graph that ``pub`` serves (compatible QoS) but has not matched yet.
+
+        A reliable volatile writer delivers a sample to the readers it has matched when it
+        is written; so before step 0 every node waits until this is 0 for its step
+        publishers (after the readers it expects are on the graph).
+        """
+        infos = self.get_subscriptions_info_by_topic(pub.topic_name)
+        wanted = sum(1 for info in infos if compatible(pub.qos_profile, info.qos_profile))
+        return max(0, wanted - pub.get_subscription_count())
+
+    def unmatched_readers(self, readers: list[Reader]) -> list[str]:
+        """Describe what is not matched yet of ``readers`` (publisher, nodes expected)."""
+        missing = []
+        for pub, nodes in readers:
+            absent = self.readers_present(pub.topic_name, nodes)
+            if absent:
+                missing.append(f'{pub.topic_name} not subscribed by {", ".join(absent)}')
+            elif self.unmatched(pub):
+                missing.append(f'{pub.topic_name}: {self.unmatched(pub)} reader(s) not matched')
+        return missing
 
     def steady_timer(self, period_s: float, callback: Callable[[], None]) -> Timer:
         """Create a timer on the steady wall clock (not sim time)."""

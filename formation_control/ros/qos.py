@@ -1,7 +1,13 @@
 """Every QoS profile of the package, and the rules that derive one from what is offered.
 
-- :func:`stream_qos`: the per-step topics (/clock, poses, efforts, estimates, ...);
+- :func:`stream_qos`: the publishers of the per-step topics (poses, efforts, estimates, ...);
+- :func:`input_qos`: every node's input subscriptions (volatile: any publisher matches);
+- :func:`clock_qos`: the plant's /clock publisher; :func:`clock_best_effort_qos`: a /clock
+  reader as rclpy's TimeSource (best effort, depth 1);
 - :func:`estimate_qos`: the leader estimates (``stream_qos``, or best effort);
+  :func:`estimate_input_qos` their readers;
+- :func:`compatible`: whether a writer's and a reader's profiles match (what the run's
+  nodes check before step 0: every compatible reader on the graph matched);
 - :func:`scenario_qos`: /formation/scenario (latched);
 - :func:`diagnostics_qos`: /diagnostics;
 - :func:`latest_qos`: a reader that only wants the newest sample (the markers node);
@@ -45,15 +51,60 @@ REPLAY_MIN_DEPTH = 100
 
 
 def stream_qos(depth: int = STREAM_DEPTH) -> QoSProfile:
-    """QoS of every per-step topic: reliable, keep last ``depth``, transient local.
+    """QoS of every per-step publisher: reliable, keep last ``depth``, transient local.
 
-    Transient local because the plant starts on the graph (endpoints discovered), which
-    does not prove that every writer has matched every reader yet: a reader that matches
-    a moment late still gets the first samples from the writer's history.
+    Transient local for late readers that want history (a recorder, ``ros2 topic echo
+    --qos-durability transient_local``); the run's own inputs are volatile
+    (:func:`input_qos`): step 0 is guaranteed by waiting until every writer has matched
+    its readers, not by history.
     """
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def input_qos(depth: int = STREAM_DEPTH) -> QoSProfile:
+    """QoS of every input subscription: reliable, keep last ``depth``, volatile.
+
+    Volatile so that any reliable publisher matches (``ros2 topic pub`` with its default
+    QoS, a transient-local one too); reliable so that nothing of the run is lost.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def clock_qos() -> QoSProfile:
+    """QoS of the plant's /clock publisher: reliable, keep last 100, volatile.
+
+    Volatile like rosbag2's player and rclcpp's ``ClockQoS`` (a late reader gets no stale
+    ticks); reliable, which also serves their best-effort readers (rclpy's TimeSource
+    subscribes best effort, depth 1), because the leader's lockstep needs every tick.
+    """
+    return input_qos()
+
+
+def clock_best_effort_qos() -> QoSProfile:
+    """QoS of a /clock reader as rclpy's TimeSource's: best effort, keep last 1, volatile.
+
+    It also matches a best-effort /clock publisher (``ros2 bag play --clock``).
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def compatible(writer: Any, reader: Any) -> bool:
+    """Whether a writer's and a reader's profiles match (reliability and durability).
+
+    A best-effort writer serves no reliable reader, a volatile writer no transient-local
+    reader; every other pair matches (the other policies are left at their defaults).
+    """
+    if (reader.reliability == ReliabilityPolicy.RELIABLE
+            and writer.reliability != ReliabilityPolicy.RELIABLE):
+        return False
+    return not (reader.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                and writer.durability != DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def estimate_qos(reliability: str = 'reliable', depth: int = STREAM_DEPTH) -> QoSProfile:
@@ -67,6 +118,14 @@ def estimate_qos(reliability: str = 'reliable', depth: int = STREAM_DEPTH) -> Qo
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+def estimate_input_qos(reliability: str = 'reliable', depth: int = STREAM_DEPTH
+                       ) -> QoSProfile:
+    """QoS of a follower's subscriptions to its neighbours' leader estimates."""
+    if reliability == 'reliable':
+        return input_qos(depth)
+    return estimate_qos(reliability, depth)
 
 
 def scenario_qos() -> QoSProfile:
