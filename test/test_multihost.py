@@ -13,7 +13,9 @@ only network they see is this one.
 
 ``formation-control run --node-prefix 'ip netns exec <ns>_{name}'`` starts each node in
 its namespace. The lockstep run must equal the in-process engine (as on one host), and
-the bridge must have carried the traffic. Skipped, with the reason, where namespaces
+the bridge must have carried the traffic; also when one follower's link is delayed with
+jitter (``tc netem`` on its veth: what it sends arrives late and out of order), which only
+makes the others wait. Skipped, with the reason, where namespaces
 cannot be made (not root, no ``ip``). The namespaces are always deleted.
 """
 
@@ -71,10 +73,12 @@ def _why_not() -> str | None:
 
 
 @contextmanager
-def closed_network(prefix: str, names: list[str]) -> Iterator[dict[str, str]]:
+def closed_network(prefix: str, names: list[str], netem: dict[str, str] | None = None
+                   ) -> Iterator[dict[str, str]]:
     """Make a bridge namespace and one namespace per name on it; yield name -> namespace.
 
-    Everything made is deleted on the way out, even after a failure.
+    ``netem``: name -> ``tc netem`` arguments for what that namespace sends (e.g.
+    ``delay 20ms 10ms``). Everything made is deleted on the way out, even after a failure.
     """
     bridge = f'{prefix}br'
     made: list[str] = []
@@ -95,6 +99,10 @@ def closed_network(prefix: str, names: list[str]) -> Iterator[dict[str, str]]:
             _ip('-n', ns, 'link', 'set', 'v0', 'up')
             _ip('-n', ns, 'link', 'set', 'lo', 'up')
             _ip('-n', ns, 'route', 'add', '224.0.0.0/4', 'dev', 'v0')
+            if netem and name in netem:
+                subprocess.run(['ip', 'netns', 'exec', ns, 'tc', 'qdisc', 'add', 'dev', 'v0',
+                                'root', 'netem', *netem[name].split()], check=True,
+                               capture_output=True, text=True, timeout=10)
             spaces[name] = ns
         yield spaces
     finally:
@@ -113,16 +121,23 @@ def _bridge_bytes(prefix: str, ports: int) -> int:
     return total
 
 
-def test_formation_over_a_closed_network_of_namespaces(tmp_path: Path) -> None:
+#: Link faults of the runs: none, and follower 2's link delayed 20 ms +- 10 ms (reordered).
+NETEM = {'plain': {}, 'follower_2_delayed': {'follower_2': 'delay 20ms 10ms'}}
+
+
+@pytest.mark.parametrize('faults', NETEM)
+def test_formation_over_a_closed_network_of_namespaces(tmp_path: Path, faults: str) -> None:
     reason = _why_not()
     if reason is not None:
         pytest.skip(f'cannot make network namespaces: {reason}')
+    if NETEM[faults] and shutil.which('tc') is None:
+        pytest.skip('no `tc` command (iproute2) for netem')
     scn = load_scenario(PAPER)
     names = ['plant', 'leader', 'recorder', *(f'follower_{i}' for i in scn.robot_ids)]
     prefix = f'fcmh{os.getpid() % 100000}_'
     record = tmp_path / 'rec'
     env = {'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
-    with closed_network(prefix, names):
+    with closed_network(prefix, names, NETEM[faults]):
         with run_orchestrator(tmp_path, PAPER, '--duration', str(DURATION_S), '--record',
                               str(record), '--no-figures', '--network', '--node-prefix',
                               f'ip netns exec {prefix}{{name}}',
@@ -139,4 +154,6 @@ def test_formation_over_a_closed_network_of_namespaces(tmp_path: Path) -> None:
     run = bag.read_run(record / 'bag')
     assert carried > 2000 * run.steps, carried
     ref = engine.run(scn, duration=DURATION_S)
-    assert truth_difference(run, ref) < TOLERANCE
+    difference = truth_difference(run, ref)
+    print(f'\n{faults}: lockstep over the namespaces - engine = {difference:.3g} m')
+    assert difference < TOLERANCE

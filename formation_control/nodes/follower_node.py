@@ -54,11 +54,11 @@ from formation_control.ros import codec, health, parameters, runtime
 from formation_control.ros.names import (
     EXIT_STALLED,
     FOLLOWER_NODE,
+    FOLLOWER_SUMMARY_PREFIX,
     FRAME_ID,
     LEADER_CHILD_FRAME,
     LEADER_TOPIC,
     PLANT_NODE,
-    SUMMARY_PREFIX,
     estimate_topic,
     follower_fqn,
     follower_namespace,
@@ -115,10 +115,6 @@ def warm_up(scn: Scenario, robot_id: int) -> None:
     leader = np.zeros(5) if follower.linked else None
     for k in range(2):
         follower.step(k, pose, leader, {})
-
-
-#: Prefix of a follower's one-line JSON summary on stdout (the orchestrator reports it).
-FOLLOWER_SUMMARY_PREFIX = SUMMARY_PREFIX.replace('PLANT', 'FOLLOWER')
 
 
 def _source_name(source: int) -> str:

@@ -178,3 +178,5 @@ EXIT_INTERRUPTED = 130
 
 #: Prefix of the plant's one-line JSON summary on stdout (the orchestrator reads it).
 SUMMARY_PREFIX = 'FORMATION_PLANT_SUMMARY '
+#: Prefix of a follower's one-line JSON summary on stdout (what it left out, who was gone).
+FOLLOWER_SUMMARY_PREFIX = 'FORMATION_FOLLOWER_SUMMARY '

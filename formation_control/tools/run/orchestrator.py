@@ -41,6 +41,8 @@ from formation_control.ros.names import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_OK,
+    EXIT_STALLED,
+    FOLLOWER_SUMMARY_PREFIX,
     NODE_MODULE,
     SUMMARY_PREFIX,
     follower_namespace,
@@ -104,16 +106,36 @@ def node_processes(scn: Scenario, params_file: Path, log_dir: Path, single_proce
     return procs
 
 
-def parse_summary(text: str) -> dict | None:
-    """Return the last plant summary found in ``text`` (a plant's stdout), or None."""
+def parse_summary(text: str, prefix: str = SUMMARY_PREFIX) -> dict | None:
+    """Return the last summary found in ``text`` (a plant's stdout), or None."""
     found = None
     for line in text.splitlines():
-        if line.startswith(SUMMARY_PREFIX):
+        if line.startswith(prefix):
             try:
-                found = json.loads(line[len(SUMMARY_PREFIX):])
+                found = json.loads(line[len(prefix):])
             except json.JSONDecodeError:
                 continue
-    return found
+    return found if isinstance(found, dict) else None
+
+
+def left_out_lines(procs: Sequence[NodeProcess]) -> list[str]:
+    """One line per follower that left a source out of some steps (from its summary)."""
+    lines = []
+    for p in procs:
+        if not p.name.startswith('follower_'):
+            continue
+        try:
+            text = p.stdout_path.read_text(errors='replace')
+        except OSError:
+            continue
+        found = parse_summary(text, FOLLOWER_SUMMARY_PREFIX)
+        left_out = found.get('left_out') if found else None
+        if isinstance(left_out, dict) and left_out:
+            gone = found.get('gone') or []
+            lines.append(f'{p.name} left out of the consensus (steps): '
+                         + ', '.join(f'{topic} {n}' for topic, n in sorted(left_out.items()))
+                         + (f'; gone from the graph: {gone}' if gone else ''))
+    return lines
 
 
 def summary_line(summary: dict) -> str:
@@ -198,6 +220,14 @@ def run(options: RunOptions) -> int:
         failures = supervisor.report(procs)
         if refused is not None:
             log(f'{refused.name} refused its configuration; run stopped', sys.stderr)
+        failure = summary.get('failure') if summary is not None else None
+        if failure is not None and interrupt.signal_name is None:
+            log(f'run failed at step {summary.get("last_step")} of {summary["steps"]}: '
+                f'{failure}' + (f'; bag (closed) in {bag_path}' if bag_path is not None
+                                else ''), sys.stderr)
+            return EXIT_STALLED
+        for line in left_out_lines(procs):
+            log(line)
         if summary is not None and interrupt.signal_name is None:
             log(summary_line(summary))
         if bag_path is not None and summary is not None and interrupt.signal_name is None:
