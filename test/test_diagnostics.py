@@ -79,7 +79,7 @@ def _every_node_reports(tmp_path: Path, shm_leftovers: set[Path]) -> None:
              *(f'/robot_{i}/follower' for i in SCN.robot_ids)]
     with probe(domain_id) as p, run_orchestrator(
             tmp_path, PAPER, '--duration', '120', '--record', str(record), '--no-figures',
-            domain_id=domain_id) as proc:
+            '--allow-node', PROBE_NODE, domain_id=domain_id) as proc:
         def running() -> bool:
             if not all(p.status(n) is not None and p.status(n).level == OK for n in nodes):
                 return False

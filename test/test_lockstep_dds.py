@@ -4,7 +4,9 @@
   wait; the run still equals the in-process engine to round-off;
 - no hangs: every follower killed, or the only follower of a one-follower team killed,
   ends the run with one clear line and a non-zero status, the bag closed and readable.
-  The time from the kill to the orchestrator's exit is measured (printed with ``-s``).
+  The time from the kill to the orchestrator's exit is measured (printed with ``-s``);
+- isolated: a second run on a domain in use, or a run on a domain where other nodes live,
+  refuses with one line; the first run is as a lone one.
 
 Every run has its own ``ROS_DOMAIN_ID`` and localhost discovery (test_faults_dds's
 helpers); a SIGKILLed process's shared-memory files are removed afterwards.
@@ -12,6 +14,7 @@ helpers); a SIGKILLed process's shared-memory files are removed afterwards.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -20,6 +23,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from dds_support import graph_probe
 from test_dds_system import (
     PAPER,
     RUN_TIMEOUT_S,
@@ -40,7 +44,7 @@ from test_faults_dds import (
 from formation_control import bag
 from formation_control.core import engine
 from formation_control.core.params import load_scenario
-from formation_control.ros.names import EXIT_STALLED
+from formation_control.ros.names import EXIT_DOMAIN_BUSY, EXIT_STALLED
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
@@ -79,6 +83,30 @@ def test_lockstep_equals_the_engine_while_a_follower_is_stopped_again_and_again(
     difference = truth_difference(run, engine.run(SCN, duration=6.0))
     print(f'\nSIGSTOP {STOP_S} s of follower 2 at sim {stopped_at}: lockstep - engine = '
           f'{difference:.3g} m')
+    assert difference < TOLERANCE
+
+
+def test_lockstep_equals_the_engine_while_links_are_delayed(tmp_path: Path) -> None:
+    # wall-clock delays only (core/faults.py wall_delay_s): every estimate arrives 20 ms
+    # late, what 1 hears of 2 and of the leader 35 ms late
+    faults_file = tmp_path / 'slow.yaml'
+    faults_file.write_text(yaml.safe_dump({
+        'default': {'wall_delay_s': 0.02},
+        'links': {'2>1': {'wall_delay_s': 0.035}, 'leader>1': {'wall_delay_s': 0.035}}}))
+    record = tmp_path / 'rec'
+    with run_orchestrator(tmp_path, PAPER, '--duration', '3', '--record', str(record),
+                          '--no-figures', '--faults', str(faults_file), *TIMEOUTS) as proc:
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        log = output(proc)
+    assert proc.returncode == 0, log
+    assert 'no longer waited for' not in log and 'left out' not in log, log
+    run = bag.read_run(record / 'bag')
+    summary = json.loads((record / 'metrics.json').read_text())['dds_run']['plant']
+    # the delays were real: a step took at least the 20 ms of an estimate's hop
+    assert summary['wall_s'] > 0.02 * run.steps, summary
+    difference = truth_difference(run, engine.run(SCN, duration=3.0))
+    print(f'\nlinks delayed 20-35 ms (wall): lockstep - engine = {difference:.3g} m, '
+          f'{summary["wall_s"]:.1f} s wall')
     assert difference < TOLERANCE
 
 
@@ -143,3 +171,44 @@ def test_the_only_follower_killed_ends_the_run_with_an_error(
     print(f'\nthe only follower SIGKILLed: orchestrator exit {proc.returncode} after '
           f'{exit_s:.2f} s')
     check_stalled(proc, log, exit_s, bag_path)
+
+
+# -- isolated runs (issue 9.3) --------------------------------------------------------------
+
+
+def test_a_second_run_on_the_same_domain_refuses_and_the_first_is_unchanged(
+        tmp_path: Path) -> None:
+    domain_id = next_domain_id()
+    record = tmp_path / 'first'
+    with run_orchestrator(tmp_path, PAPER, '--duration', '4', '--record', str(record),
+                          '--no-figures', domain_id=domain_id, name='first') as first:
+        # processes.json is written once the first run holds the domain
+        pid_of(record / 'logs', 'plant', first)
+        with run_orchestrator(tmp_path, PAPER, '--duration', '4', domain_id=domain_id,
+                              name='second') as second:
+            second.wait(timeout=RUN_TIMEOUT_S)
+            refusal = output(second)
+        first.wait(timeout=RUN_TIMEOUT_S)
+        log = output(first)
+    assert second.returncode == EXIT_DOMAIN_BUSY, refusal
+    lines = [line for line in refusal.splitlines() if line.strip()]
+    assert len(lines) == 1, refusal
+    assert (f'ROS_DOMAIN_ID={domain_id} is in use by another formation-control run (pid '
+            f'{first.pid})') in lines[0], refusal
+    assert first.returncode == 0, log
+    # as a lone run: the engine's, to round-off
+    assert truth_difference(bag.read_run(record / 'bag'), engine.run(SCN, duration=4.0)) \
+        < TOLERANCE
+
+
+def test_a_run_refuses_a_domain_where_other_nodes_live(tmp_path: Path) -> None:
+    domain_id = next_domain_id()
+    with graph_probe(domain_id, 'somebody_else'), run_orchestrator(
+            tmp_path, PAPER, '--duration', '1', domain_id=domain_id) as proc:
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        refusal = output(proc)
+    assert proc.returncode == EXIT_DOMAIN_BUSY, refusal
+    lines = [line for line in refusal.splitlines() if line.strip()]
+    assert len(lines) == 1, refusal
+    assert f'ROS_DOMAIN_ID={domain_id} is in use: other ROS nodes live on it (/somebody_else)' \
+        in lines[0], refusal

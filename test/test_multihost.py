@@ -100,9 +100,12 @@ def closed_network(prefix: str, names: list[str], netem: dict[str, str] | None =
             _ip('-n', ns, 'link', 'set', 'lo', 'up')
             _ip('-n', ns, 'route', 'add', '224.0.0.0/4', 'dev', 'v0')
             if netem and name in netem:
-                subprocess.run(['ip', 'netns', 'exec', ns, 'tc', 'qdisc', 'add', 'dev', 'v0',
-                                'root', 'netem', *netem[name].split()], check=True,
-                               capture_output=True, text=True, timeout=10)
+                made_qdisc = subprocess.run(
+                    ['ip', 'netns', 'exec', ns, 'tc', 'qdisc', 'add', 'dev', 'v0', 'root',
+                     'netem', *netem[name].split()], capture_output=True, text=True,
+                    timeout=10)
+                if made_qdisc.returncode != 0:      # e.g. no sch_netem in this kernel
+                    pytest.skip(f'tc netem: {made_qdisc.stderr.strip()}')
             spaces[name] = ns
         yield spaces
     finally:

@@ -36,8 +36,11 @@ The file format (YAML, ``formation-control run --faults FILE``)::
 
 Link fields: ``drop`` (probability in [0, 1]), ``delay_steps`` (integer >= 0) or
 ``delay_s`` (sim seconds, rounded to steps), ``jitter_steps`` (an extra delay uniform in
-0..jitter_steps), ``noise_std`` (>= 0). A partition cuts a link when both ends are listed,
-in different groups; an id not listed keeps its links.
+0..jitter_steps), ``noise_std`` (>= 0), ``wall_delay_s`` (>= 0, leader links too: wall
+seconds the receiving node holds every message of the link before its inbox sees it; a
+slow link in timing only, which changes no step's inputs, so a lockstep run still equals
+the engine; it is not part of :attr:`LinkFaults.active`). A partition cuts a link when
+both ends are listed, in different groups; an id not listed keeps its links.
 """
 
 from __future__ import annotations
@@ -72,6 +75,7 @@ class LinkFaults:
     delay_steps: int = 0
     jitter_steps: int = 0
     noise_std: float = 0.0
+    wall_delay_s: float = 0.0
 
     @property
     def active(self) -> bool:
@@ -203,8 +207,8 @@ def _link_fields(data: Any, key: str, period: float, leader: bool) -> dict[str, 
                               'k is used at step k or not at all (use drop)')
         if name == 'drop':
             out['drop'] = config.number(value, sub, 0.0, 1.0)
-        elif name == 'noise_std':
-            out['noise_std'] = config.non_negative(value, sub)
+        elif name in ('noise_std', 'wall_delay_s'):
+            out[name] = config.non_negative(value, sub)
         elif name == 'delay_s':
             out['delay_steps'] = int(round(config.non_negative(value, sub) / period))
         else:

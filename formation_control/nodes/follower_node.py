@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -158,6 +159,12 @@ class FollowerNode(FormationNode):
         self.ready = False                   # matched on every edge; pose subscribed
         self.gone: set[int] = set()          # sources whose publisher left the graph
         self._progress = time.monotonic()    # wall time of the last step (or of step 0)
+        # fault injection: wall seconds each input link holds its messages (in order)
+        self._wall_delay = {source: link.fates.faults.wall_delay_s
+                            for source, link in self.inbox.links()
+                            if link.fates.faults.wall_delay_s > 0}
+        self._held: dict[int, deque[tuple[float, str, bytes]]] = {
+            source: deque() for source in self._wall_delay}
 
         rid = self.robot_id
         self._effort_encoder = codec.WheelEffortEncoder()
@@ -188,6 +195,8 @@ class FollowerNode(FormationNode):
             self.health.watch(estimate_topic(j))
             self.stream_subscription(Odometry, estimate_topic(j),
                                      lambda msg, j=j: self.on_neighbour(j, msg), qos=qos)
+        if self._wall_delay:
+            self.steady_timer(0.001, self._release_held)
         self._match_timer = self.steady_timer(MATCH_PERIOD_S, self._check_matched)
         self.steady_timer(CHECK_PERIOD_S, self._check_progress)
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -295,6 +304,22 @@ class FollowerNode(FormationNode):
             self._pose_arrived = time.monotonic()
         self._lockstep_steps()
 
+    def _receive(self, source: int, topic: str, data: bytes) -> None:
+        """Offer an input now, or after its link's ``wall_delay_s`` (fault injection)."""
+        delay = self._wall_delay.get(source)
+        if delay is None:
+            self._offer(source, topic, data)
+        else:
+            self._held[source].append((time.monotonic() + delay, topic, data))
+
+    def _release_held(self) -> None:
+        """Offer the held inputs whose wall delay is over, in the order they came."""
+        now = time.monotonic()
+        for source, held in self._held.items():
+            while held and held[0][0] <= now:
+                _, topic, data = held.popleft()
+                self._offer(source, topic, data)
+
     def _offer(self, source: int, topic: str, data: bytes) -> None:
         """Hand a leader state or neighbour estimate to the inbox; step if it completes one."""
         self.health.input(topic)
@@ -312,11 +337,11 @@ class FollowerNode(FormationNode):
 
     def on_leader(self, data: bytes) -> None:
         """Take a serialised /leader/state (linked followers only)."""
-        self._offer(faults.LEADER, LEADER_TOPIC, data)
+        self._receive(faults.LEADER, LEADER_TOPIC, data)
 
     def on_neighbour(self, j: int, data: bytes) -> None:
         """Take a serialised /robot_j/leader_estimate of graph neighbour j."""
-        self._offer(j, estimate_topic(j), data)
+        self._receive(j, estimate_topic(j), data)
 
     # -- lockstep -----------------------------------------------------------------------------
     def _lockstep_steps(self) -> None:

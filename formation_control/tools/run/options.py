@@ -58,6 +58,8 @@ class RunOptions:
     leader_silence: tuple[float, float] | None = None     # sim seconds [start, end)
     neighbour_timeout: float | None = None   # None: the follower's default
     follower_timeout: float | None = None    # None: the plant's default
+    stall_timeout: float | None = None       # None: the nodes' default
+    allow_nodes: tuple[str, ...] = ()        # foreign nodes that may share the domain
     params: tuple[tuple[str, str, Any], ...] = ()         # (node, name, value) of --param
     node_prefix: str | None = None           # command before every node's, {name} replaced
 
@@ -72,7 +74,7 @@ class RunOptions:
         if self.domain_id is not None:
             config.integer(self.domain_id, '--domain-id', 0, MAX_DOMAIN_ID)
         config.positive(self.graph_timeout, '--graph-timeout')
-        for name in ('neighbour_timeout', 'follower_timeout'):
+        for name in ('neighbour_timeout', 'follower_timeout', 'stall_timeout'):
             value = getattr(self, name)
             if value is not None:
                 config.positive(value, f'--{name.replace("_", "-")}')
@@ -97,6 +99,7 @@ class RunOptions:
             estimate_qos=args.estimate_qos,
             leader_silence=parse_leader_silence(args.leader_silence),
             neighbour_timeout=args.neighbour_timeout, follower_timeout=args.follower_timeout,
+            stall_timeout=args.stall_timeout, allow_nodes=tuple(args.allow_node),
             params=tuple(parse_param(text) for text in args.param),
             node_prefix=args.node_prefix)
 
@@ -160,7 +163,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--storage', choices=STORAGES, default=_default('storage'),
                         help='bag storage (default: %(default)s)')
     parser.add_argument('--domain-id', type=int, default=None,
-                        help='ROS_DOMAIN_ID of the run (default: one derived from the pid)')
+                        help='ROS_DOMAIN_ID of the run; refused when other ROS nodes live '
+                        'on it or another run uses it (default: a free one, locked against '
+                        'concurrent runs)')
+    parser.add_argument('--allow-node', action='append', default=[], metavar='NODE',
+                        help='a node (fully qualified name, e.g. /monitor) that may already '
+                        'live on the domain; repeatable (the nodes of plant:'
+                        'wait_for_clock_subscribers are allowed too)')
     parser.add_argument('--single-process', action='store_true',
                         help='run all nodes in one process on one executor (for large N)')
     parser.add_argument('--network', action='store_true',
@@ -193,6 +202,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     faults.add_argument('--follower-timeout', type=float, default=None, metavar='S',
                         help='lockstep: wall seconds after which the plant stops waiting '
                         'for a silent follower (default: the node\'s, 2.0)')
+    faults.add_argument('--stall-timeout', type=float, default=None, metavar='S',
+                        help='wall seconds without a step after which every node ends the '
+                        'run with an error (default: the nodes\', 6.0)')
     faults.add_argument('--param', action='append', default=[], metavar='NODE:NAME=VALUE',
                         help='set a node parameter (NODE: plant, leader, recorder, '
                         'follower_<id> or a node name such as /robot_2/follower; VALUE in '
@@ -245,6 +257,10 @@ def node_parameters(options: RunOptions, scn: Scenario) -> NodeParameters:
         follower['neighbour_timeout'] = float(options.neighbour_timeout)
     if options.follower_timeout is not None:
         params[f'/{PLANT_NODE}']['follower_timeout'] = float(options.follower_timeout)
+    if options.stall_timeout is not None:
+        follower['stall_timeout'] = float(options.stall_timeout)
+        for node in (PLANT_NODE, LEADER_NODE):
+            params[f'/{node}']['stall_timeout'] = float(options.stall_timeout)
     if options.leader_silence is not None:
         start, end = options.leader_silence
         params[f'/{LEADER_NODE}'].update(silent_from=start, silent_until=end)

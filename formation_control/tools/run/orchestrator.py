@@ -35,9 +35,11 @@ import yaml
 
 from formation_control.core.config import ConfigError, load_yaml_file
 from formation_control.core.params import Scenario
+from formation_control.ros import domain
 from formation_control.ros.names import (
     EXECUTOR_ENV,
     EXIT_CONFIG,
+    EXIT_DOMAIN_BUSY,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_OK,
@@ -58,9 +60,11 @@ WORKER_MODULE = 'formation_control.tools.run.orchestrator'
 SYSTEM_PROCESS = 'system'
 
 
-def default_domain_id() -> int:
-    """Return a domain id in 1..101 derived from the pid (concurrent runs rarely collide)."""
-    return 1 + os.getpid() % 101
+def allowed_nodes(options: RunOptions, parameters: dict) -> list[str]:
+    """Foreign nodes that may live on the run's domain: --allow-node, the plant's guests."""
+    plant = parameters.get('/plant', {}).get('ros__parameters', {})
+    guests = plant.get('wait_for_clock_subscribers') or []
+    return [*options.allow_nodes, *(n for n in guests if isinstance(n, str) and n)]
 
 
 def run_environment(domain_id: int, network: bool, ros_log_dir: Path,
@@ -171,13 +175,35 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def run(options: RunOptions) -> int:
-    """Run a scenario over DDS as ``options`` say; return the exit status."""
-    bag_path = options.bag_path
+    """Run a scenario over DDS as ``options`` say; return the exit status.
+
+    The domain is claimed first (:mod:`formation_control.ros.domain`): a given
+    ``--domain-id`` on which other ROS nodes live, or that another run of ours holds, is
+    refused with one line (EXIT_DOMAIN_BUSY); without one a free domain is picked.
+    """
     try:
         scn, parameters = prepare(options)
     except ConfigError as exc:
         log(f'bad configuration: {exc}', sys.stderr)
         return EXIT_CONFIG
+    log_dir = _log_dir(options)
+    try:
+        claim = domain.claim(options.domain_id,
+                             run_environment(0, options.network, log_dir / 'ros'),
+                             allowed_nodes(options, parameters))
+    except domain.DomainBusyError as exc:
+        log(f'refused: {exc}', sys.stderr)
+        return EXIT_DOMAIN_BUSY
+    try:
+        return _run(options, scn, parameters, log_dir, claim.domain_id)
+    finally:
+        claim.release()
+
+
+def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
+         domain_id: int) -> int:
+    """Run on a claimed domain."""
+    bag_path = options.bag_path
     if bag_path is not None and bag_path.exists():
         # like `simulate`: a bag of an earlier run is replaced, anything else is kept
         if not (bag_path / 'metadata.yaml').is_file():
@@ -186,9 +212,7 @@ def run(options: RunOptions) -> int:
             return EXIT_CONFIG
         shutil.rmtree(bag_path)
         log(f'replacing the bag of an earlier run in {bag_path}')
-    log_dir = _log_dir(options)
     log_dir.mkdir(parents=True, exist_ok=True)
-    domain_id = options.domain_id if options.domain_id is not None else default_domain_id()
 
     params_file = log_dir / 'params.yaml'
     params_file.write_text(yaml.safe_dump(parameters, sort_keys=False))
