@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from test_dds_system import PAPER, next_domain_id, ros_env
 from test_faults_dds import (
+    PROBE_NODE,
     SCN,
     pid_of,
     probe,

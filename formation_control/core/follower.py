@@ -223,3 +223,16 @@ class Follower:
                             leader_link=np.array(self.leader_link))
         self.step_index = k
         return out
+
+
+def warm_up(scn: Scenario, robot_id: int) -> None:
+    """Run two steps of a throwaway ``Follower`` (a node does, before joining the graph).
+
+    The core compiles some loops (numba) on first use; compiling during step 1 of the run
+    would look like a silent follower to its neighbours and to the plant.
+    """
+    follower = Follower(scn, robot_id)
+    pose = np.array(scn.follower(robot_id).initial_pose, dtype=float)
+    leader = np.zeros(5) if follower.linked else None
+    for k in range(2):
+        follower.step(k, pose, leader, {})

@@ -10,20 +10,12 @@ The node only moves messages: each input is decoded and handed to the follower's
 (:class:`~formation_control.core.inbox.Inbox`: validation, holding, which message step k
 uses, staleness, information age; the engine uses the same rules), each step's inputs go
 to the core :class:`~formation_control.core.follower.Follower`, its outputs are encoded
-and published. What is left here is wall-clock time and the graph:
-
-- before step 0 the follower waits until its step publishers have matched every reader
-  they serve (the plant on wheel_effort, each follower listening to its leader estimate);
-  only then does it subscribe its pose, which is what the plant waits for. So the inputs
-  are volatile and no message of the run is lost to a late match.
-- in lockstep, step k waits for exactly the messages it uses (its neighbours' estimates of
-  step k-1, the leader's state of step k); a source is given up on (left out of the
-  consensus until it is heard again, and reported) only when its publisher has left the
-  graph or it has been silent for ``neighbour_timeout`` wall seconds;
-- no step for ``stall_timeout`` wall seconds after step 0 (the plant gone, every input
-  gone): the node ends with one ERROR line and exit status EXIT_STALLED;
-- in realtime, each pose is stepped at once and a step that ends after the plant's next
-  tick counts as an overrun.
+and published. What is left here is wall-clock time and the graph: the pose is subscribed
+only once the step publishers have matched every reader (so the volatile inputs lose
+nothing; the plant waits for it); in lockstep a source is given up on (left out until
+heard again, reported) only when its publisher has left the graph or after
+``neighbour_timeout`` wall seconds of silence; no step for ``stall_timeout`` s: exit
+EXIT_STALLED; in realtime a step that ends after the plant's next tick is an overrun.
 
 With a fault file (parameter ``faults``, :mod:`formation_control.core.faults`) the inputs
 go through the fault model first. The gains (``gains.<section>.<name>``) can be set while
@@ -33,10 +25,7 @@ ConfigError's reason) and takes effect from the next step; the follower's state 
 
 from __future__ import annotations
 
-import json
-import sys
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -48,12 +37,11 @@ from sensor_msgs.msg import JointState
 
 from formation_control.core import config, faults, inbox
 from formation_control.core.config import ConfigError
-from formation_control.core.follower import Follower
+from formation_control.core.follower import Follower, warm_up
 from formation_control.core.inputs import Accepted, Dropped, Incoming
 from formation_control.core.params import Scenario, gain_values, with_overrides
-from formation_control.ros import codec, health, parameters, runtime
+from formation_control.ros import codec, health, lockstep, parameters, runtime
 from formation_control.ros.names import (
-    EXIT_STALLED,
     FOLLOWER_NODE,
     FOLLOWER_SUMMARY_PREFIX,
     FRAME_ID,
@@ -75,10 +63,6 @@ from formation_control.ros.qos import estimate_input_qos, estimate_qos
 
 #: How often the lockstep timeouts are checked [s] (wall).
 CHECK_PERIOD_S = 0.1
-#: How often the matching is checked before step 0 [s] (wall).
-MATCH_PERIOD_S = 0.02
-#: Default wall seconds without progress after which a node of the run gives up.
-STALL_TIMEOUT_S = 6.0
 
 #: Positive numbers that may be changed while running (sim or wall seconds).
 TUNABLE = {spec.name: spec for spec in (
@@ -92,7 +76,7 @@ TUNABLE = {spec.name: spec for spec in (
               'itself cut off (WARN)', config.positive),
     ParamSpec('future_tolerance', 1.0, 'sim seconds a stamp may be ahead of the node\'s sim '
               'time (later: dropped as future_stamp)', config.positive),
-    ParamSpec('stall_timeout', STALL_TIMEOUT_S, 'wall seconds without a step (after step 0) '
+    ParamSpec('stall_timeout', 6.0, 'wall seconds without a step (after step 0) '
               'after which the follower ends with an error (the plant or every input gone)',
               config.positive),
 )}
@@ -103,23 +87,6 @@ CRASH_AT_STEP = ParamSpec('crash_at_step', -1, 'test hook: raise an exception at
                           'as a crash would (-1: never)', config.integer, read_only=True)
 RELIABILITY = parameters.estimate_reliability('QoS of the leader_estimate topics: '
                                               'reliable | best_effort')
-
-
-def warm_up(scn: Scenario, robot_id: int) -> None:
-    """Run two steps of a throwaway ``Follower`` before joining the graph.
-
-    The core compiles some loops (numba) on first use; compiling during step 1 of the run
-    would look like a silent follower to its neighbours and to the plant.
-    """
-    follower = Follower(scn, robot_id)
-    pose = np.array(scn.follower(robot_id).initial_pose, dtype=float)
-    leader = np.zeros(5) if follower.linked else None
-    for k in range(2):
-        follower.step(k, pose, leader, {})
-
-
-def _source_name(source: int) -> str:
-    return 'leader' if source == faults.LEADER else str(source)
 
 
 class FollowerNode(FormationNode):
@@ -147,7 +114,6 @@ class FollowerNode(FormationNode):
         self.inbox = inbox.Inbox(model, self.robot_id, self.neighbour_ids, self.linked,
                                  self.period, self.mode == 'lockstep', FRAME_ID,
                                  LEADER_CHILD_FRAME, self.stale_after)
-        self._pose_arrived = time.monotonic()
         self.step_gaps = 0
         self.overruns = 0
         self._schedule: float | None = None  # realtime: wall time of step 0, estimated
@@ -157,14 +123,10 @@ class FollowerNode(FormationNode):
         self.gain_updates = 0
         self._degraded: tuple = ()
         self.ready = False                   # matched on every edge; pose subscribed
-        self.gone: set[int] = set()          # sources whose publisher left the graph
-        self._progress = time.monotonic()    # wall time of the last step (or of step 0)
-        # fault injection: wall seconds each input link holds its messages (in order)
-        self._wall_delay = {source: link.fates.faults.wall_delay_s
-                            for source, link in self.inbox.links()
-                            if link.fates.faults.wall_delay_s > 0}
-        self._held: dict[int, deque[tuple[float, str, bytes]]] = {
-            source: deque() for source in self._wall_delay}
+        self.waiter = lockstep.Waiter(self, self.inbox, self._step, self._topic)
+        self._inputs = lockstep.HeldInputs(self, {
+            source: link.fates.faults.wall_delay_s for source, link in self.inbox.links()
+            if link.fates.faults.wall_delay_s > 0}, self._offer)
 
         rid = self.robot_id
         self._effort_encoder = codec.WheelEffortEncoder()
@@ -183,7 +145,6 @@ class FollowerNode(FormationNode):
         self.pose_topic = robot_topic(rid, 'pose')
         self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
-        # who reads what this follower publishes at each step: the graph's edges
         self._readers = [
             (self._effort_pub, ['/' + PLANT_NODE]),
             (self._estimate_pub, [follower_fqn(j) for j in scn.robot_ids
@@ -195,9 +156,7 @@ class FollowerNode(FormationNode):
             self.health.watch(estimate_topic(j))
             self.stream_subscription(Odometry, estimate_topic(j),
                                      lambda msg, j=j: self.on_neighbour(j, msg), qos=qos)
-        if self._wall_delay:
-            self.steady_timer(0.001, self._release_held)
-        self._match_timer = self.steady_timer(MATCH_PERIOD_S, self._check_matched)
+        self.when_matched(self._readers, self._start)
         self.steady_timer(CHECK_PERIOD_S, self._check_progress)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -255,14 +214,9 @@ class FollowerNode(FormationNode):
                                    + ', '.join(f'{k}={v}' for k, v in changes.items()))
         return scn, robot_id, neighbour_ids
 
-    # -- start --------------------------------------------------------------------------------
-    def _check_matched(self) -> None:
-        """Subscribe the pose once every reader of this follower's steps is matched."""
-        if self.unmatched_readers(self._readers):
-            return
-        self._match_timer.cancel()
+    def _start(self) -> None:
+        """Subscribe the pose: every reader of this follower's steps is matched."""
         self.ready = True
-        self._progress = time.monotonic()
         self.stream_subscription(PoseStamped, self.pose_topic, self.on_pose)
         self.get_logger().info('matched on every edge; subscribed to my pose')
 
@@ -300,25 +254,7 @@ class FollowerNode(FormationNode):
         if self.mode == 'realtime':
             self._realtime_step(verdict.step, verdict.values)
             return
-        if verdict.step == self.step_index + 1:
-            self._pose_arrived = time.monotonic()
-        self._lockstep_steps()
-
-    def _receive(self, source: int, topic: str, data: bytes) -> None:
-        """Offer an input now, or after its link's ``wall_delay_s`` (fault injection)."""
-        delay = self._wall_delay.get(source)
-        if delay is None:
-            self._offer(source, topic, data)
-        else:
-            self._held[source].append((time.monotonic() + delay, topic, data))
-
-    def _release_held(self) -> None:
-        """Offer the held inputs whose wall delay is over, in the order they came."""
-        now = time.monotonic()
-        for source, held in self._held.items():
-            while held and held[0][0] <= now:
-                _, topic, data = held.popleft()
-                self._offer(source, topic, data)
+        self.waiter.pose(verdict.step)
 
     def _offer(self, source: int, topic: str, data: bytes) -> None:
         """Hand a leader state or neighbour estimate to the inbox; step if it completes one."""
@@ -328,71 +264,27 @@ class FollowerNode(FormationNode):
                                    self._future_steps())
         if not self._counted(topic, verdict):
             return
-        if self.inbox.heard_again(source):
-            self.gone.discard(source)
+        if self.waiter.heard_again(source):
             what = 'the leader' if source == faults.LEADER else f'neighbour {source}'
             self.get_logger().warn(f'{what} is back at step {verdict.step}')
         if self.mode == 'lockstep':
-            self._lockstep_steps()
+            self.waiter.run()
 
     def on_leader(self, data: bytes) -> None:
         """Take a serialised /leader/state (linked followers only)."""
-        self._receive(faults.LEADER, LEADER_TOPIC, data)
+        self._inputs.receive(faults.LEADER, LEADER_TOPIC, data)
 
     def on_neighbour(self, j: int, data: bytes) -> None:
         """Take a serialised /robot_j/leader_estimate of graph neighbour j."""
-        self._receive(j, estimate_topic(j), data)
+        self._inputs.receive(j, estimate_topic(j), data)
 
     # -- lockstep -----------------------------------------------------------------------------
-    def _lockstep_steps(self) -> None:
-        while True:
-            k = self.step_index + 1
-            selection = self.inbox.lockstep_inputs(k)
-            if selection is None or selection.awaited:
-                return
-            self._step(k, selection)
-            if k + 1 in self.inbox.poses:
-                self._pose_arrived = time.monotonic()
-
     def _check_progress(self) -> None:
         """Give up on awaited sources that are gone or silent; end a stalled run."""
-        now = time.monotonic()
-        if self.mode == 'lockstep':
-            self._check_silent(now)
-        if (self.step_index >= 0 and self.exit_code is None
-                and now - self._progress > self.stall_timeout):
-            self.get_logger().error(
-                f'no progress: no step for {self.stall_timeout} s after step '
-                f'{self.step_index} (no pose from the plant); ending the run')
-            self.exit_code = EXIT_STALLED
-
-    def _check_silent(self, now: float) -> None:
-        k = self.step_index + 1
-        selection = self.inbox.lockstep_inputs(k)
-        if selection is None or not selection.awaited:
-            return
-        # gone: heard before, and no publisher left on the graph (the process exited)
-        gone = [s for s in selection.awaited if self.inbox.link(s).newest >= 0
-                and self.count_publishers(self._topic(s)) == 0]
-        if now - self._pose_arrived >= self.neighbour_timeout:
-            silent = [s for s in selection.awaited if s not in gone]
-        else:
-            silent = []
-        if not gone and not silent:
-            return
-        self.inbox.give_up(gone + silent)
-        self.gone.update(gone)
-        if gone:
-            self.get_logger().error(
-                f'step {k}: {", ".join(map(_source_name, gone))} left the graph (no '
-                'publisher); going on without (left out of the consensus until heard again)')
-        if silent:
-            self.get_logger().error(
-                f'step {k}: nothing from {", ".join(map(_source_name, silent))} for '
-                f'{self.neighbour_timeout} s; going on without (left out of the consensus '
-                'until heard again)')
-        self._publish_if_changed()
-        self._lockstep_steps()
+        if self.mode == 'lockstep' and self.waiter.check(self.neighbour_timeout):
+            self._publish_if_changed()
+        self.check_stall(self.stall_timeout, f'no step after step {self.step_index} (no '
+                         'pose from the plant)')
 
     # -- realtime -----------------------------------------------------------------------------
     def _realtime_step(self, k: int, pose: np.ndarray) -> None:
@@ -411,7 +303,7 @@ class FollowerNode(FormationNode):
             raise RuntimeError(f'follower {self.robot_id}: crash_at_step={k} (an injected '
                                'crash, a test hook)')
         started = time.perf_counter()
-        self._progress = time.monotonic()
+        self.progressed()
         ages = self.inbox.commit(k, selection)
         out = self.follower.step(k, selection.pose, selection.leader,
                                  {j: h.value for j, h in selection.heard.items()},
@@ -475,7 +367,7 @@ class FollowerNode(FormationNode):
         if leader_silent:
             reasons.append('the leader is silent')
         if silent:
-            gone = sorted(j for j in silent if j in self.gone)
+            gone = sorted(j for j in silent if j in self.waiter.gone)
             reasons.append(f'neighbour(s) {silent} silent: left out of the consensus'
                            + (f' ({gone} left the graph)' if gone else ''))
         info_age = self.inbox.info_age
@@ -494,7 +386,7 @@ class FollowerNode(FormationNode):
             ('robot_id', self.robot_id), ('mode', self.mode), ('step', self.step_index),
             ('linked', self.linked), ('neighbours', self.neighbour_ids),
             ('silent_neighbours', silent), ('leader_silent', leader_silent),
-            ('gone', sorted(map(_source_name, self.gone))),
+            ('gone', sorted(map(lockstep.source_name, self.waiter.gone))),
             ('cut_off', cut_off), ('leader_info_age_s', info_age),
             ('overruns', self.overruns), ('skipped_steps', self.step_gaps),
             ('step_time_ms_max', self._step_ms_max),
@@ -513,11 +405,10 @@ class FollowerNode(FormationNode):
 
     def close(self) -> None:
         """Log what was dropped, left out or skipped; print the one-line JSON summary."""
-        left_out = {self._topic(source): n for source, n in self.inbox.left_out.items() if n}
-        summary = {'robot_id': self.robot_id, 'step': self.step_index, 'left_out': left_out,
-                   'gone': sorted(map(_source_name, self.gone))}
-        sys.stdout.write(FOLLOWER_SUMMARY_PREFIX + json.dumps(summary, sort_keys=True) + '\n')
-        sys.stdout.flush()
+        lockstep.print_summary(FOLLOWER_SUMMARY_PREFIX, {
+            'robot_id': self.robot_id, 'step': self.step_index, 'gone': sorted(map(
+                lockstep.source_name, self.waiter.gone)), 'left_out': {
+                self._topic(source): n for source, n in self.inbox.left_out.items() if n}})
         counts: dict[str, Any] = {f'dropped ({cause})': n
                                   for cause, n in self.health.drops.items() if n}
         if self.step_gaps:

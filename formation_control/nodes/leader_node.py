@@ -21,7 +21,6 @@ linked followers then drive on their prediction of the leader and report it. Hea
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 from nav_msgs.msg import Odometry
@@ -35,7 +34,6 @@ from formation_control.core.leader import leader_state
 from formation_control.ros import codec, health, parameters, runtime
 from formation_control.ros.names import (
     CLOCK_TOPIC,
-    EXIT_STALLED,
     LEADER_CHILD_FRAME,
     LEADER_NODE,
     LEADER_TOPIC,
@@ -100,8 +98,9 @@ class LeaderNode(FormationNode):
         self._readers = [(self._pub, [follower_fqn(f.id) for f in scn.followers
                                       if f.leader_link > 0])]
         self.ready = False
-        self._ticked = 0.0                  # wall time of the last tick
-        self._timer = self.steady_timer(CHECK_PERIOD_S, self._check)
+        self.when_matched(self._readers, self._start)
+        self.steady_timer(CHECK_PERIOD_S, lambda: self.check_stall(
+            self.stall_timeout, f'no /clock tick after step {self.last_step}'))
         self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock,
                                  qos=clock_best_effort_qos())
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -110,21 +109,11 @@ class LeaderNode(FormationNode):
             self.get_logger().warn(f'fault injection: silent from {self.silence[0]} s to '
                                    f'{self.silence[1]} s (sim time)')
 
-    def _check(self) -> None:
-        """Subscribe /clock reliably once matched; then watch for a stall."""
-        now = time.monotonic()
-        if not self.ready:
-            if self.unmatched_readers(self._readers):
-                return
-            self.ready = True
-            self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock)
-            self.get_logger().info('matched every linked follower; subscribed to /clock '
-                                   '(reliable)')
-        elif (self.last_step >= 0 and self.exit_code is None
-              and now - self._ticked > self.stall_timeout):
-            self.get_logger().error(f'no progress: no /clock tick for {self.stall_timeout} s '
-                                    f'after step {self.last_step}; ending the run')
-            self.exit_code = EXIT_STALLED
+    def _start(self) -> None:
+        """Subscribe /clock reliably: every linked follower's state reader is matched."""
+        self.ready = True
+        self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock)
+        self.get_logger().info('matched every linked follower; subscribed to /clock (reliable)')
 
     def silent_at(self, t: float) -> bool:
         """Whether the leader withholds its state at sim time ``t``."""
@@ -140,7 +129,7 @@ class LeaderNode(FormationNode):
         if k <= self.last_step:
             return      # a repeat (transient-local history) or a clock that went back
         self.last_step = k
-        self._ticked = time.monotonic()
+        self.progressed()
         if self.silent_at(k * self.period):
             self.withheld += 1
             return

@@ -18,7 +18,7 @@ from rclpy.timer import Timer
 
 from formation_control.core.params import Scenario
 from formation_control.ros import parameters
-from formation_control.ros.names import NS_PER_S, fqn
+from formation_control.ros.names import EXIT_STALLED, NS_PER_S, fqn
 from formation_control.ros.parameters import ParamSpec
 from formation_control.ros.qos import STREAM_DEPTH, compatible, input_qos, stream_qos
 
@@ -41,6 +41,7 @@ class FormationNode(Node):
         super().__init__(node_name, **kwargs)
         self.exit_code: int | None = None
         self._flush_publishers: list[Publisher] = []
+        self._progressed: float | None = None   # wall time of the last progress
 
     # -- parameters ---------------------------------------------------------------------------
     def declare(self, spec: ParamSpec) -> Any:
@@ -114,6 +115,30 @@ class FormationNode(Node):
             elif self.unmatched(pub):
                 missing.append(f'{pub.topic_name}: {self.unmatched(pub)} reader(s) not matched')
         return missing
+
+    def when_matched(self, readers: list[Reader], then: Callable[[], None],
+                     period_s: float = 0.02) -> None:
+        """Call ``then`` once, when every reader of ``readers`` is on the graph and matched."""
+        def check() -> None:
+            if not self.unmatched_readers(readers):
+                timer.cancel()
+                then()
+        timer = self.steady_timer(period_s, check)
+
+    # -- progress -----------------------------------------------------------------------------
+    def progressed(self) -> None:
+        """Note progress (a step, a tick): the stall watch (:meth:`check_stall`) restarts."""
+        self._progressed = time.monotonic()
+
+    def check_stall(self, timeout: float, what: str) -> None:
+        """End the node after ``timeout`` wall seconds without progress (once it has made some).
+
+        One ERROR line (``what`` did not happen), exit status EXIT_STALLED.
+        """
+        if (self._progressed is not None and self.exit_code is None
+                and time.monotonic() - self._progressed > timeout):
+            self.get_logger().error(f'no progress: {what} for {timeout} s; ending the run')
+            self.exit_code = EXIT_STALLED
 
     def steady_timer(self, period_s: float, callback: Callable[[], None]) -> Timer:
         """Create a timer on the steady wall clock (not sim time)."""
