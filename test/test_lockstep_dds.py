@@ -208,7 +208,10 @@ def test_a_run_refuses_a_domain_where_other_nodes_live(tmp_path: Path) -> None:
         proc.wait(timeout=RUN_TIMEOUT_S)
         refusal = output(proc)
     assert proc.returncode == EXIT_DOMAIN_BUSY, refusal
-    lines = [line for line in refusal.splitlines() if line.strip()]
+    # refused before anything starts, or (a node discovered late: ~3 s when a first
+    # announcement is lost) by the plant before step 0; one line either way
+    lines = [line for line in refusal.splitlines() if 'refused: ' in line]
     assert len(lines) == 1, refusal
-    assert f'ROS_DOMAIN_ID={domain_id} is in use: other ROS nodes live on it (/somebody_else)' \
-        in lines[0], refusal
+    assert (f'refused: ROS_DOMAIN_ID={domain_id} is in use: other ROS nodes live on it '
+            '(/somebody_else)') in lines[0], refusal
+    assert 'Traceback' not in refusal, refusal

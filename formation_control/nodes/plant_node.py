@@ -6,19 +6,15 @@ true disturbance, all stamped ``t_k``. Pacing:
 - lockstep: publish step k, wait until every live follower's wheel effort stamped ``t_k``
   has arrived, integrate to k+1 (``core.model.integrate`` with ``wheel_to_body`` of the
   efforts, exactly as ``core.engine.run``), repeat. A follower silent for
-  ``follower_timeout`` wall seconds, or whose wheel_effort publisher has left the graph,
-  is no longer waited for (its last effort is held). No follower left: the run ends with
-  one ERROR line and exit status EXIT_STALLED, as it does after ``stall_timeout`` wall
-  seconds without a step.
+  ``follower_timeout`` wall s, or whose effort publisher left the graph, is no longer
+  waited for (its last effort held); none left, or no step for ``stall_timeout``: EXIT_STALLED.
 - realtime: a wall-clock timer at the control period; each tick integrates with the
   latest effort of each follower (zero-order hold); an effort of step k-1 that has not
   arrived by tick k is a deadline miss.
 
-Before step 0 it waits on the ROS graph until every expected endpoint is there (see
-:meth:`PlantNode.missing_endpoints`; a follower subscribes its pose, the leader /clock
-reliably, only once their own step publishers have matched their readers) and until its
-own step publishers have matched every reader on the graph; the inputs are volatile, so
-this, not history, is what keeps step 0 from being lost. Then it runs the scenario's
+Before step 0 it waits on the ROS graph until every expected endpoint is there and its
+step publishers have matched every reader (:meth:`PlantNode.missing_endpoints`; the
+inputs are volatile: matching, not history, keeps step 0), then runs the scenario's
 steps (or ``duration``) and exits 0, printing a one-line JSON summary on stdout.
 
 Efforts are validated by the input validator (:mod:`formation_control.core.inputs`:
@@ -47,9 +43,10 @@ from formation_control.core import config, engine, model
 from formation_control.core.angles import wrap, yaw_to_quaternion
 from formation_control.core.inputs import Dropped, check_input
 from formation_control.core.params import Scenario
-from formation_control.ros import codec, health, parameters, runtime
+from formation_control.ros import codec, domain, health, parameters, runtime
 from formation_control.ros.names import (
     CLOCK_TOPIC,
+    EXIT_DOMAIN_BUSY,
     EXIT_GRAPH_TIMEOUT,
     EXIT_OK,
     EXIT_STALLED,
@@ -85,6 +82,9 @@ GRAPH_TIMEOUT = ParamSpec('graph_timeout', 60.0, 'wall seconds to wait for the R
 FOLLOWER_TIMEOUT = ParamSpec('follower_timeout', 2.0, 'lockstep: wall seconds after which a '
                              'silent follower is no longer waited for (its last effort is '
                              'held)', config.positive)
+ALLOWED_NODES = ParamSpec('allowed_nodes', ['*'], 'nodes not of the run that may live on '
+                          'the domain (others: exit EXIT_DOMAIN_BUSY); *: any',
+                          config.string_list, read_only=True)
 STALL_TIMEOUT = ParamSpec('stall_timeout', 6.0, 'wall seconds without a step (after step 0) '
                           'after which the plant ends the run with an error', config.positive)
 
@@ -105,6 +105,7 @@ class PlantNode(FormationNode):
         self.graph_timeout = self.declare(GRAPH_TIMEOUT)
         self.follower_timeout = self.declare(FOLLOWER_TIMEOUT)
         self.stall_timeout = self.declare(STALL_TIMEOUT)
+        self.allowed_nodes = [n for n in self.declare(ALLOWED_NODES) if n]
 
         self.scn: Scenario = scn
         self.ids = scn.robot_ids
@@ -189,6 +190,11 @@ class PlantNode(FormationNode):
                 want.append(('subscription', topic, recorder))
         return want
 
+    def _run_nodes(self) -> list[str]:
+        """Fully qualified names of the run's nodes and of the guests it waits for."""
+        return ['/' + PLANT_NODE, '/' + LEADER_NODE, '/' + RECORDER_NODE,
+                *map(follower_fqn, self.ids), *self.clock_subscribers]
+
     def missing_endpoints(self) -> list[str]:
         """Describe the expected endpoints not (yet) in the ROS graph."""
         seen: dict[tuple[str, str], set[str]] = {}
@@ -218,7 +224,12 @@ class PlantNode(FormationNode):
         now = time.monotonic()
         if self.k < 0 and self._tick_timer is None:
             missing = self.missing_endpoints()
-            if not missing:
+            foreign = (domain.foreign_nodes(self, self._run_nodes(), self.allowed_nodes)
+                       if '*' not in self.allowed_nodes and not missing else [])
+            if foreign:
+                self.get_logger().error(domain.busy_message(self.context.get_domain_id(), foreign))
+                self.exit_code = EXIT_DOMAIN_BUSY
+            elif not missing:
                 self._start(now)
             elif now - self._started_wait > self.graph_timeout:
                 self.get_logger().error(

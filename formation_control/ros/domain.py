@@ -11,8 +11,11 @@ exits or releases it:
   one's nodes are on the graph.
 
 :func:`claim` takes them; :func:`nodes_on` looks at the ROS graph of a domain (a node of
-its own for ``wait_s``: long enough for discovery on this host) and names the nodes that
-live there, so that a run never shares a domain with somebody else's nodes.
+its own for ``wait_s``) and names the nodes that live there, so that a run never shares a
+domain with somebody else's nodes. Discovery of a node on this host takes ~0.2 s, but
+~3 s when a first announcement is lost (measured; Fast DDS's default timing), so the
+plant looks again before step 0 (:func:`foreign_nodes`, its parameter ``allowed_nodes``),
+once the run's own nodes are there.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 #: Domain ids a run picks from when none is given (inclusive; test/dds_support.py hands
 #: out 102..232, so tests that give their own never meet a picked one).
@@ -146,6 +150,22 @@ def nodes_on(domain_id: int, env: Mapping[str, str], wait_s: float = DISCOVERY_W
             rclpy.try_shutdown(context=context)
 
 
+def busy_message(domain_id: int, nodes: Sequence[str]) -> str:
+    """Say in one line that other nodes live on the domain, naming (at most 10 of) them."""
+    shown = ', '.join(nodes[:10]) + (f' and {len(nodes) - 10} more' if len(nodes) > 10
+                                     else '')
+    return (f'ROS_DOMAIN_ID={domain_id} is in use: other ROS nodes live on it ({shown}); '
+            'give another --domain-id (or none: a free one is picked)')
+
+
+def foreign_nodes(node: Any, expected: Sequence[str], allowed: Sequence[str] = ()
+                  ) -> list[str]:
+    """Nodes on ``node``'s graph that are neither ``expected`` nor ``allowed``, sorted."""
+    known = {*expected, *allowed}
+    return sorted({f'{ns.rstrip("/")}/{name}' for name, ns in
+                   node.get_node_names_and_namespaces()} - known)
+
+
 def claim(domain_id: int | None, env: Mapping[str, str], allowed: Sequence[str] = (),
           wait_s: float = DISCOVERY_WAIT_S) -> Claim:
     """Claim the domain of a run: ``domain_id`` if given, else a free one of PICK_RANGE.
@@ -165,11 +185,7 @@ def claim(domain_id: int | None, env: Mapping[str, str], allowed: Sequence[str] 
         found = nodes_on(domain_id, env, wait_s, allowed)
         if found:
             os.close(fd)
-            shown = ', '.join(found[:10]) + (f' and {len(found) - 10} more'
-                                             if len(found) > 10 else '')
-            raise DomainBusyError(
-                f'ROS_DOMAIN_ID={domain_id} is in use: other ROS nodes live on it ({shown}); '
-                'give another --domain-id (or none: a free one is picked)')
+            raise DomainBusyError(busy_message(domain_id, found))
         return Claim(domain_id, [fd])
     low, high = PICK_RANGE
     count = high - low + 1

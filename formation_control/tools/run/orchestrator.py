@@ -187,10 +187,12 @@ def run(options: RunOptions) -> int:
         log(f'bad configuration: {exc}', sys.stderr)
         return EXIT_CONFIG
     log_dir = _log_dir(options)
+    allowed = allowed_nodes(options, parameters)
+    # the plant looks again before step 0: a node may take seconds to be discovered
+    parameters['/plant']['ros__parameters']['allowed_nodes'] = allowed or ['']
     try:
         claim = domain.claim(options.domain_id,
-                             run_environment(0, options.network, log_dir / 'ros'),
-                             allowed_nodes(options, parameters))
+                             run_environment(0, options.network, log_dir / 'ros'), allowed)
     except domain.DomainBusyError as exc:
         log(f'refused: {exc}', sys.stderr)
         return EXIT_DOMAIN_BUSY
@@ -244,6 +246,9 @@ def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
         failures = supervisor.report(procs)
         if refused is not None:
             log(f'{refused.name} refused its configuration; run stopped', sys.stderr)
+        if plant.returncode == EXIT_DOMAIN_BUSY:
+            log('refused: ' + plant.stderr_tail(1).split(']: ', 1)[-1].strip(), sys.stderr)
+            return EXIT_DOMAIN_BUSY
         failure = summary.get('failure') if summary is not None else None
         if failure is not None and interrupt.signal_name is None:
             log(f'run failed at step {summary.get("last_step")} of {summary["steps"]}: '
