@@ -831,7 +831,14 @@ def published(team: Team) -> dict[str, Published]:
     node = team.probe.node
     cases = {}
     for name, case in PUB_CASES.items():
-        count = len(node.get_subscriptions_info_by_topic(case.topic))
+        from rclpy.qos import ReliabilityPolicy
+
+        # a best-effort publisher matches only best-effort readers (the leader reads
+        # /clock both ways: reliably for the plant's ticks, best effort for these)
+        best_effort = 'best_effort' in case.qos
+        count = sum(1 for info in node.get_subscriptions_info_by_topic(case.topic)
+                    if not best_effort
+                    or info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT)
         if count == 0:
             pytest.fail(f'nobody subscribes {case.topic}')
         before = {n: team.probe.count(n, f'dropped:{c}') for n, c in case.drops.items()}
@@ -853,8 +860,6 @@ def published(team: Team) -> dict[str, Published]:
 
 
 @pytest.mark.slow
-@issue12('`ros2 topic pub` with default QoS into a node input never matches (inputs are '
-         'transient local, /clock input reliable)')
 @pytest.mark.parametrize('case', PUB_CASES)
 def test_topic_pub_into_an_input_is_delivered_and_counted(published: dict[str, Published],
                                                           case: str) -> None:
@@ -869,8 +874,6 @@ def test_topic_pub_into_an_input_is_delivered_and_counted(published: dict[str, P
 
 
 @pytest.mark.slow
-@issue12('/clock is reliable transient local depth 100 (a late subscriber gets 100 stale '
-         'samples)')
 def test_clock_is_published_volatile(team: Team) -> None:
     info = team.cli.run_until(('topic', 'info', '-v', '/clock'),
                               lambda r: '/plant' in endpoints_of(r)['PUBLISHER'])
