@@ -1,0 +1,79 @@
+"""The domain claim of ``formation-control run`` without DDS: lock files and refusals.
+
+The graph check itself (:func:`formation_control.ros.domain.nodes_on`) is replaced here by
+a stand-in; test/test_lockstep_dds.py runs it against real nodes.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from formation_control.ros import domain
+from formation_control.tools.run import orchestrator
+
+
+@pytest.fixture
+def no_nodes(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> list[int]:
+    """Every domain looks empty; lock files in a temp dir of the test's own."""
+    monkeypatch.setattr(domain.tempfile, 'gettempdir', lambda: str(tmp_path))
+    looked: list[int] = []
+
+    def nodes_on(domain_id: int, *args: object, **kwargs: object) -> list[str]:
+        looked.append(domain_id)
+        return []
+    monkeypatch.setattr(domain, 'nodes_on', nodes_on)
+    return looked
+
+
+def test_a_given_domain_held_by_another_run_is_refused_naming_its_pid(no_nodes: list[int]
+                                                                      ) -> None:
+    first = domain.claim(42, {})
+    with pytest.raises(domain.DomainBusyError) as refused:
+        domain.claim(42, {})
+    assert str(refused.value).startswith(
+        f'ROS_DOMAIN_ID=42 is in use by another formation-control run (pid {os.getpid()})')
+    assert no_nodes == [42]                     # the second did not even look
+    first.release()
+    domain.claim(42, {}).release()              # free again once released
+
+
+def test_a_given_domain_with_other_nodes_is_refused_naming_them(
+        monkeypatch: pytest.MonkeyPatch, no_nodes: list[int]) -> None:
+    monkeypatch.setattr(domain, 'nodes_on', lambda *a, **k: ['/listener', '/talker'])
+    with pytest.raises(domain.DomainBusyError) as refused:
+        domain.claim(7, {})
+    assert str(refused.value) == (
+        'ROS_DOMAIN_ID=7 is in use: other ROS nodes live on it (/listener, /talker); give '
+        'another --domain-id (or none: a free one is picked)')
+
+
+def test_a_picked_domain_skips_allocated_and_busy_ones(
+        monkeypatch: pytest.MonkeyPatch, no_nodes: list[int]) -> None:
+    low, high = domain.PICK_RANGE
+    start = low + os.getpid() % (high - low + 1)
+    allocated = domain.try_lock(domain.allocation_lock(start))     # a test holds it
+    assert allocated is not None
+    busy = low + (start - low + 1) % (high - low + 1)              # somebody's nodes
+    monkeypatch.setattr(domain, 'nodes_on',
+                        lambda d, *a, **k: ['/talker'] if d == busy else [])
+    claim = domain.claim(None, {})
+    assert claim.domain_id == low + (start - low + 2) % (high - low + 1)
+    # held: neither a test nor another run picks it now
+    assert domain.try_lock(domain.allocation_lock(claim.domain_id)) is None
+    assert domain.try_lock(domain.run_lock(claim.domain_id)) is None
+    claim.release()
+    os.close(allocated)
+
+
+def test_ros_security_variables_pass_through_to_every_node(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    values = {'ROS_SECURITY_ENABLE': 'true', 'ROS_SECURITY_STRATEGY': 'Enforce',
+              'ROS_SECURITY_KEYSTORE': str(tmp_path / 'keystore'),
+              'ROS_SECURITY_ENCLAVE_OVERRIDE': '/formation'}
+    for key, value in values.items():
+        monkeypatch.setenv(key, value)
+    env = orchestrator.run_environment(9, False, tmp_path)
+    assert {key: env[key] for key in values} == values
