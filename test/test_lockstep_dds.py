@@ -6,7 +6,9 @@
   ends the run with one clear line and a non-zero status, the bag closed and readable.
   The time from the kill to the orchestrator's exit is measured (printed with ``-s``);
 - isolated: a second run on a domain in use, or a run on a domain where other nodes live,
-  refuses with one line; the first run is as a lone one.
+  refuses with one line; the first run is as a lone one;
+- foreign inputs: an extra publisher on an input is an ERROR naming it, a /clock jump is
+  refused and counted, and the run is unchanged.
 
 Every run has its own ``ROS_DOMAIN_ID`` and localhost discovery (test_faults_dds's
 helpers); a SIGKILLed process's shared-memory files are removed afterwards.
@@ -21,8 +23,10 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
+from builtin_interfaces.msg import Time
 from dds_support import graph_probe
 from test_dds_system import (
     PAPER,
@@ -33,16 +37,19 @@ from test_dds_system import (
     truth_difference,
 )
 from test_faults_dds import (
+    PROBE_NODE,
     WAIT_FOR_PROBE,
     pid_of,
     probe,
     run_orchestrator,
     shm_leftovers,  # noqa: F401 (a fixture)
     sigkill,
+    values_of,
 )
 
 from formation_control import bag
 from formation_control.core import engine
+from formation_control.core.angles import wrap
 from formation_control.core.params import load_scenario
 from formation_control.ros.names import EXIT_DOMAIN_BUSY, EXIT_STALLED
 
@@ -215,3 +222,50 @@ def test_a_run_refuses_a_domain_where_other_nodes_live(tmp_path: Path) -> None:
     assert (f'refused: ROS_DOMAIN_ID={domain_id} is in use: other ROS nodes live on it '
             '(/somebody_else)') in lines[0], refusal
     assert 'Traceback' not in refusal, refusal
+
+
+# -- foreign inputs (issue 9.4) -------------------------------------------------------------
+
+
+def test_foreign_publishers_are_errors_and_a_clock_jump_changes_nothing(tmp_path: Path
+                                                                        ) -> None:
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import QoSProfile
+    from rosgraph_msgs.msg import Clock
+
+    domain_id = next_domain_id()
+    record = tmp_path / 'rec'
+    with probe(domain_id) as p, run_orchestrator(
+            tmp_path, PAPER, '--duration', '4', '--record', str(record), '--no-figures',
+            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+        p.spin_until(lambda: p.clock_s >= 0.5, 'sim time 0.5 s', proc)
+        # a stranger (the probe's node) publishes a leader estimate of robot 2, and /clock
+        p.node.create_publisher(Odometry, '/robot_2/leader_estimate', QoSProfile(depth=1))
+        jumper = p.node.create_publisher(Clock, '/clock', QoSProfile(depth=1))
+        p.spin_until(lambda: jumper.get_subscription_count() >= 2, 'the leader matches', proc)
+        jumper.publish(Clock(clock=Time(sec=1000)))     # 1000 s ahead
+
+        def reported(node: str, text: str) -> bool:
+            status = p.status(node)
+            return status is not None and status.level == b'\x02' and text in status.message
+        p.spin_until(lambda: reported('/robot_1/follower', 'foreign publisher(s): '
+                                      f'/robot_2/leader_estimate by {PROBE_NODE}'),
+                     'follower 1 reports the stranger', proc)
+        p.spin_until(lambda: reported('/leader', f'/clock by {PROBE_NODE}'),
+                     'the leader reports the stranger', proc)
+        p.spin_until(lambda: int(values_of(p.status('/leader'))['dropped:future_stamp']) >= 1,
+                     'the leader dropped the jump', proc)
+        values = values_of(p.status('/robot_3/follower'))
+        assert values['foreign_publishers:/robot_2/leader_estimate'] == f'[{PROBE_NODE}]'
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        log = output(proc)
+    assert proc.returncode == 0, log
+    err = (record / 'logs' / 'leader.err').read_text()
+    assert f'foreign publisher on /clock: {PROBE_NODE}' in err, err
+    # the jump was refused: the leader went on with the plant's ticks, the run is exact (the
+    # bag also recorded the stranger's tick at 1000 s: the reader makes steps up to it)
+    run = bag.read_run(record / 'bag')
+    ref = engine.run(SCN, duration=4.0)
+    diff = run.truth[:ref.steps] - ref.truth
+    diff[..., 2] = wrap(diff[..., 2])
+    assert np.abs(diff).max() < TOLERANCE

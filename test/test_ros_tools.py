@@ -103,6 +103,23 @@ def test_graph_unknown_follower_and_foreign_publisher(paper: Scenario) -> None:
     assert not report.matches
 
 
+def test_graph_lists_foreign_publishers_of_every_input(paper: Scenario) -> None:
+    clean = _paper_graph(publishers={'/clock': {'/plant'}, '/robot_2/wheel_effort':
+                                     {'/robot_2/follower'}})
+    assert graph.compare(paper, clean).matches
+    live = _paper_graph(publishers={
+        '/clock': {'/plant', '/clock_jumper'}, '/formation/scenario': {'/plant', '/evil'},
+        '/robot_2/wheel_effort': {'/robot_2/follower', '/pusher'}})
+    report = graph.compare(paper, live)
+    assert report.publisher_status['/clock'] == (['/clock_jumper', '/plant'],
+                                                 'unexpected /clock_jumper')
+    assert report.publisher_status['/formation/scenario'][1] == 'unexpected /evil'
+    assert report.publisher_status['/robot_2/wheel_effort'][1] == 'unexpected /pusher'
+    assert report.differences == 3 and not report.missing
+    text = graph.format_report(paper, report)
+    assert '/robot_2/wheel_effort' in text and 'unexpected /pusher' in text
+
+
 # -- record -------------------------------------------------------------------------------
 
 

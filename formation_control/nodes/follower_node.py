@@ -51,6 +51,7 @@ from formation_control.ros.names import (
     estimate_topic,
     follower_fqn,
     follower_namespace,
+    input_publishers,
     period_ns,
     robot_frame,
     robot_id_of_namespace,
@@ -145,6 +146,10 @@ class FollowerNode(FormationNode):
         self.pose_topic = robot_topic(rid, 'pose')
         self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
+        expected = input_publishers([rid, *self.neighbour_ids])   # another one: ERROR
+        for topic in [self.pose_topic, *map(estimate_topic, self.neighbour_ids),
+                      *([LEADER_TOPIC] if self.linked else [])]:
+            self.health.expect(topic, expected[topic])
         self._readers = [
             (self._effort_pub, ['/' + PLANT_NODE]),
             (self._estimate_pub, [follower_fqn(j) for j in scn.robot_ids

@@ -3,9 +3,11 @@
 On /clock stamped ``t_k`` it publishes /leader/state (nav_msgs/Odometry: x, y, yaw
 quaternion, twist linear.x = v, angular.z = omega) of ``core.leader.leader_state`` at
 ``t = k * control_period``, the same value ``core.engine.leader_message`` feeds the
-engine. Driven by a /clock subscription (not a timer), in both modes: a reliable one
-(the plant's ticks, none lost) and a best-effort one (a /clock as rosbag2's player and
-rclcpp's ``ClockQoS`` publish it, or a replay); a tick seen twice is used once. The
+engine (a tick more than ``clock_jump_max`` ahead of the last one is dropped as
+``future_stamp`` and counted). Driven by /clock subscriptions (not a timer), in both
+modes: a reliable one (the plant's ticks, none lost) and a best-effort one (a /clock as
+rosbag2's player and rclcpp's ``ClockQoS`` publish it, or a replay); a tick seen twice is
+used once. The
 reliable one is created only once /leader/state has matched every linked follower's
 subscription, and the plant waits for it before step 0, so no state of the run is lost to
 a late match.
@@ -37,6 +39,7 @@ from formation_control.ros.names import (
     LEADER_CHILD_FRAME,
     LEADER_NODE,
     LEADER_TOPIC,
+    PLANT_NODE,
     follower_fqn,
     period_ns,
     step_of,
@@ -58,7 +61,11 @@ SILENT_UNTIL = ParamSpec('silent_until', NEVER, 'fault injection: sim second fro
 STALL_TIMEOUT = ParamSpec('stall_timeout', 6.0, 'wall seconds without a /clock tick (after '
                           'the first) after which the leader ends with an error',
                           config.positive)
-SETTABLE = {spec.name: spec for spec in (SILENT_FROM, SILENT_UNTIL, STALL_TIMEOUT)}
+CLOCK_JUMP_MAX = ParamSpec('clock_jump_max', 1.0, 'sim seconds a /clock tick may be ahead '
+                           'of the last one (further: dropped as future_stamp, counted)',
+                           config.positive)
+SETTABLE = {spec.name: spec for spec in (SILENT_FROM, SILENT_UNTIL, STALL_TIMEOUT,
+                                         CLOCK_JUMP_MAX)}
 
 
 def silence_window(silent_from: float, silent_until: float) -> tuple[float, float] | None:
@@ -88,6 +95,7 @@ class LeaderNode(FormationNode):
         self.period_ns = period_ns(self.period)
         self.silence = silence_window(self.declare(SILENT_FROM), self.declare(SILENT_UNTIL))
         self.stall_timeout = self.declare(STALL_TIMEOUT)
+        self.clock_jump_max = self.declare(CLOCK_JUMP_MAX)
         self.last_step = -1
         self.published = 0
         self.withheld = 0
@@ -95,6 +103,7 @@ class LeaderNode(FormationNode):
         self._pub = self.stream_publisher(Odometry, LEADER_TOPIC)
         self.health = health.Health(self, 'leader', self._status)
         self.health.watch(CLOCK_TOPIC)
+        self.health.expect(CLOCK_TOPIC, '/' + PLANT_NODE)
         self._readers = [(self._pub, [follower_fqn(f.id) for f in scn.followers
                                       if f.leader_link > 0])]
         self.ready = False
@@ -127,7 +136,11 @@ class LeaderNode(FormationNode):
             return
         k = step_of(t_ns, self.period_ns)
         if k <= self.last_step:
-            return      # a repeat (transient-local history) or a clock that went back
+            return      # a repeat (its two /clock readers) or a clock that went back
+        if self.last_step >= 0 and (k - self.last_step) * self.period > self.clock_jump_max:
+            self.health.drop('future_stamp', CLOCK_TOPIC, f'a jump from step '
+                             f'{self.last_step} to {k}')
+            return
         self.last_step = k
         self.progressed()
         if self.silent_at(k * self.period):
@@ -153,6 +166,7 @@ class LeaderNode(FormationNode):
             self.silence = self._window_after(params)
         changes = parameters.check_changes(SETTABLE, params)
         self.stall_timeout = changes.get(STALL_TIMEOUT.name, self.stall_timeout)
+        self.clock_jump_max = changes.get(CLOCK_JUMP_MAX.name, self.clock_jump_max)
 
     def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
         silent = self.last_step >= 0 and self.silent_at(self.last_step * self.period)

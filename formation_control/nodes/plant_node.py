@@ -58,6 +58,7 @@ from formation_control.ros.names import (
     SUMMARY_PREFIX,
     follower_fqn,
     fqn,
+    input_publishers,
     period_ns,
     robot_frame,
     robot_topic,
@@ -123,6 +124,7 @@ class PlantNode(FormationNode):
         self._awaited: set[int] = set()         # lockstep: live followers without effort k
         self.deadline_misses = [0] * n
         self.dropped = [0] * n
+        self.saturated = [0] * n                # efforts above wheel_torque_max (clipped)
         self.timed_out: dict[int, float] = {}    # robot id -> sim time it was given up on
         self._started_wait = time.monotonic()
         self._step_published_at = 0.0
@@ -148,6 +150,9 @@ class PlantNode(FormationNode):
                                   for i in self.ids]
         self.health = health.Health(self, 'plant', self._status)
         self._effort_topics = [robot_topic(rid, 'wheel_effort') for rid in self.ids]
+        expected = input_publishers(self.ids)     # another publisher of these: ERROR
+        for topic in (*self._effort_topics, SCENARIO_TOPIC):
+            self.health.expect(topic, expected[topic])
         for index, topic in enumerate(self._effort_topics):
             self.health.watch(topic)
             self.stream_subscription(JointState, topic,
@@ -207,8 +212,7 @@ class PlantNode(FormationNode):
                 seen[key] = {fqn(info.node_name, info.node_namespace) for info in infos}
             if node not in seen[key]:
                 missing.append(f'{kind} of node {node!r} on {topic}')
-        # the leader's TimeSource reads /clock from the start (best effort): its reliable
-        # subscription is the one that says its state publisher has matched
+        # the leader's reliable /clock reader (not its best-effort ones) says it has matched
         leader = '/' + LEADER_NODE
         if not missing and self.readers_present(CLOCK_TOPIC, [leader], reliable=True):
             missing.append(f'reliable subscription of node {leader!r} on {CLOCK_TOPIC}')
@@ -298,6 +302,8 @@ class PlantNode(FormationNode):
             self.health.drop(verdict.cause, topic)
             return
         k, effort = verdict.step, verdict.values
+        if np.any(np.abs(effort) > self.scn.robot.wheel_torque_max):
+            self.saturated[n] += 1   # the motors deliver at most that (model.integrate)
         if k == self.k:
             self._latencies_ms.append(1e3 * (time.monotonic() - self._step_published_at))
         if self.mode == 'realtime':
@@ -335,7 +341,9 @@ class PlantNode(FormationNode):
         # gone: its wheel_effort publisher has left the graph (the process exited)
         gone = sorted(n for n in self._awaited
                       if self.count_publishers(self._effort_topics[n]) == 0)
-        for n in gone:
+        silent = (sorted(self._awaited - set(gone))
+                  if now - self._step_published_at >= self.follower_timeout else [])
+        for n in gone + silent:
             self.live[n] = False
             self.timed_out[self.ids[n]] = self.k * self.period
             self._awaited.discard(n)
@@ -343,25 +351,14 @@ class PlantNode(FormationNode):
             self.get_logger().error(
                 f'follower(s) {[self.ids[n] for n in gone]} left the graph (no wheel_effort '
                 f'publisher) at step {self.k}; no longer waiting for them')
-        if now - self._step_published_at < self.follower_timeout:
-            silent = []
-        else:
-            silent = sorted(self._awaited)
-        if not silent:
-            if gone:
-                self.health.publish()
-                self._advance_if_complete()
-            return
-        for n in silent:
-            self.live[n] = False
-            self.timed_out[self.ids[n]] = self.k * self.period
-        self._awaited.clear()
-        self.get_logger().error(
-            f'no wheel effort of step {self.k} from follower(s) '
-            f'{[self.ids[n] for n in silent]} for {self.follower_timeout} s; no longer '
-            'waiting for them (holding their last effort)')
-        self.health.publish()             # at once: it is news for a monitor
-        self._advance_if_complete()
+        if silent:
+            self.get_logger().error(
+                f'no wheel effort of step {self.k} from follower(s) '
+                f'{[self.ids[n] for n in silent]} for {self.follower_timeout} s; no longer '
+                'waiting for them (holding their last effort)')
+        if gone or silent:
+            self.health.publish()             # at once: it is news for a monitor
+            self._advance_if_complete()
 
     def _tick(self) -> None:
         if self.exit_code is not None:
@@ -391,6 +388,7 @@ class PlantNode(FormationNode):
             'robot_ids': self.ids,
             'deadline_misses': dict(zip(map(str, self.ids), self.deadline_misses, strict=True)),
             'dropped_efforts': dict(zip(map(str, self.ids), self.dropped, strict=True)),
+            'saturated_efforts': dict(zip(map(str, self.ids), self.saturated, strict=True)),
             'not_waited_for': [rid for rid, live in zip(self.ids, self.live, strict=True)
                                if not live],
             'last_step': self.k,
@@ -433,8 +431,10 @@ class PlantNode(FormationNode):
         values: list[tuple[str, Any]] = [
             ('step', self.k), ('steps', self.steps), ('mode', self.mode), ('state', state),
             ('not_waited_for', given_up)]
-        for rid, misses in zip(self.ids, self.deadline_misses, strict=True):
-            values.append((f'deadline_misses:robot_{rid}', misses))
+        for rid, misses, clipped in zip(self.ids, self.deadline_misses, self.saturated,
+                                        strict=True):
+            values += [(f'deadline_misses:robot_{rid}', misses),
+                       (f'saturated_efforts:robot_{rid}', clipped)]
         for rid, t in sorted(self.timed_out.items()):
             values.append((f'given_up_at_s:robot_{rid}', t))
         return level, message, values

@@ -18,7 +18,9 @@ Status name ``formation_control: <fully qualified node name>``, hardware id the 
 
 Levels: OK; WARN when the node is degraded (a follower cut off from the leader or hearing
 a neighbour no more, a silent leader, a plant no longer waiting for a follower); ERROR when
-its configuration is refused (:func:`publish_config_error`, just before the node exits).
+its configuration is refused (:func:`publish_config_error`, just before the node exits),
+and while an input topic has a publisher that is not the one the run expects (``expect``:
+``foreign_publishers:<topic>`` lists the nodes; also logged once per node).
 """
 
 from __future__ import annotations
@@ -101,6 +103,8 @@ class Health:
     drops: dict[str, int] = field(default_factory=lambda: dict.fromkeys(DROP_CAUSES, 0))
     _inputs: dict[str, _Input] = field(default_factory=dict)
     _loggers: dict[str, RcutilsLogger] = field(default_factory=dict)
+    _expected: dict[str, str] = field(default_factory=dict)
+    _foreign_seen: set[tuple[str, str]] = field(default_factory=set)
 
     def __post_init__(self) -> None:
         """Create the publisher and the steady (wall-clock) timer."""
@@ -115,6 +119,26 @@ class Health:
     def watch(self, topic: str) -> None:
         """Declare an input topic (reported even before its first message)."""
         self._inputs.setdefault(topic, _Input())
+
+    def expect(self, topic: str, publisher: str) -> None:
+        """Declare the one node (fully qualified) that may publish ``topic``."""
+        self._expected[topic] = publisher
+
+    def foreign(self) -> dict[str, list[str]]:
+        """Topic -> the publishers of an expected topic that are not the expected node."""
+        out = {}
+        for topic, expected in self._expected.items():
+            nodes = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in
+                            self.node.get_publishers_info_by_topic(topic)} - {expected})
+            if nodes:
+                out[topic] = nodes
+        for topic, nodes in out.items():
+            for name in nodes:
+                if (topic, name) not in self._foreign_seen:
+                    self._foreign_seen.add((topic, name))
+                    self.node.get_logger().error(f'foreign publisher on {topic}: {name} '
+                                                 '(not a node of this run)')
+        return out
 
     def input(self, topic: str) -> None:
         """Count one message received on ``topic``."""
@@ -161,6 +185,13 @@ class Health:
         level, message, extra = OK, 'ok', []
         if self.status is not None:
             level, message, extra = self.status()
+        foreign = self.foreign()
+        if foreign:
+            level = ERROR
+            message = ('foreign publisher(s): ' + '; '.join(
+                f'{topic} by {", ".join(nodes)}' for topic, nodes in foreign.items())
+                + f'; {message}')
+            extra = [*extra, *((f'foreign_publishers:{t}', n) for t, n in foreign.items())]
         return make_status(level, self.name, message, self.hardware_id,
                            [*extra, *self.values()])
 

@@ -10,6 +10,7 @@ options and node parameters, and the exit statuses of nodes and commands.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -131,6 +132,21 @@ def follower_namespace(robot_id: int) -> str:
 def follower_fqn(robot_id: int) -> str:
     """Fully qualified node name of follower ``robot_id``: ``/robot_<id>/follower``."""
     return fqn(FOLLOWER_NODE, follower_namespace(robot_id))
+
+
+def input_publishers(robot_ids: Iterable[int]) -> dict[str, str]:
+    """Every input topic of a run -> the one node (fully qualified) that publishes it.
+
+    Any other publisher of one of these topics is foreign: the nodes report it as an
+    ERROR on /diagnostics, and ``formation-control graph`` lists it.
+    """
+    plant = '/' + PLANT_NODE
+    out = {CLOCK_TOPIC: plant, SCENARIO_TOPIC: plant, LEADER_TOPIC: '/' + LEADER_NODE}
+    for robot_id in robot_ids:
+        out[estimate_topic(robot_id)] = follower_fqn(robot_id)
+        out[robot_topic(robot_id, 'wheel_effort')] = follower_fqn(robot_id)
+        out[robot_topic(robot_id, 'pose')] = plant
+    return out
 
 
 def robot_id_of_namespace(namespace: str) -> int | None:

@@ -11,7 +11,10 @@ scenario: exit status 0 when they match, 1 when they do not.
 Discovery takes its time, so the graph is read again until nothing configured is missing
 (then the answer is final: an extra edge cannot go away by waiting) or ``--timeout`` wall
 seconds have passed. Subscribers that are not followers (a recorder, ``markers``, a bag
-recorder, ``ros2 topic echo``) are listed but are not part of the topology.
+recorder, ``ros2 topic echo``) are listed but are not part of the topology. A publisher of
+any other input of the run (/clock, /formation/scenario, /robot_i/wheel_effort,
+/robot_i/pose) that is not the node publishing it in a run is listed as ``unexpected``
+and counts as a difference.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from formation_control.ros.names import (
     estimate_topic,
     follower_fqn,
     fqn,
+    input_publishers,
     parse_robot_topic,
     robot_id_of_follower,
 )
@@ -181,6 +185,11 @@ def compare(scn: Scenario, live: LiveGraph) -> TopologyReport:
             status = 'ok'
         if configured or found:
             publisher_status[topic] = (found, status)
+    for topic, expected in input_publishers(scn.robot_ids).items():
+        unexpected = sorted(live.publishers.get(topic, set()) - {expected})
+        if unexpected and topic not in publisher_status:
+            publisher_status[topic] = (sorted(live.publishers[topic]),
+                                       f'unexpected {", ".join(unexpected)}')
     return TopologyReport(columns, rows, row_status, publisher_status, others)
 
 
@@ -223,7 +232,7 @@ def format_report(scn: Scenario, report: TopologyReport) -> str:
 
 def read_graph(node: Any, scn: Scenario) -> LiveGraph:
     """Read the endpoints of every leader-estimate topic from an rclpy node's graph."""
-    topics = {LEADER_TOPIC, *(estimate_topic(i) for i in scn.robot_ids)}
+    topics = {LEADER_TOPIC, *input_publishers(scn.robot_ids)}
     topics.update(name for name, _ in node.get_topic_names_and_types()
                   if _estimate_source(name) is not None)
 

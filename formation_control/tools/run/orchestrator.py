@@ -261,7 +261,7 @@ def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
             log(summary_line(summary))
         if bag_path is not None and summary is not None and interrupt.signal_name is None:
             try:
-                _analyse(options, bag_path, summary, domain_id)
+                _analyse(options, bag_path, summary, domain_id, scn)
             except Exception as exc:  # noqa: BLE001 (a run that lost a node may lack data)
                 if not failures:
                     raise
@@ -277,13 +277,23 @@ def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
     return EXIT_OK
 
 
-def _analyse(options: RunOptions, bag_path: Path, summary: dict, domain_id: int) -> None:
-    """Print the metrics of the recorded run; write metrics.json and the figures."""
+def _analyse(options: RunOptions, bag_path: Path, summary: dict, domain_id: int,
+             scn: Scenario) -> None:
+    """Print the metrics of the recorded run; write metrics.json and the figures.
+
+    The metrics use the scenario the run started with, whatever /formation/scenario
+    messages the bag holds (a foreign publisher may have sent others).
+    """
     from formation_control import analysis, bag
 
     assert options.record is not None
     record_dir = options.record.resolve()
     run_arrays = bag.read_run(bag_path)
+    started_with = yaml.safe_load(bag.scenario_to_yaml(scn.to_dict()))   # as published
+    if run_arrays.scenario != started_with:
+        log('the bag holds a /formation/scenario that is not the run\'s (a foreign '
+            'publisher?); the metrics use the run\'s', sys.stderr)
+        run_arrays.scenario = started_with
     run_arrays.wall_s = float(summary['wall_s'])
     metrics = analysis.metrics(run_arrays)
     print(analysis.summary_text(metrics), end='', flush=True)
