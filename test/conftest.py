@@ -7,6 +7,14 @@ from collections.abc import Iterator
 
 import pytest
 import ros2cli_support
+from hypothesis import settings
+
+# Property tests assert their property for every example they draw, so any draw is a valid
+# test; derandomized, every run (CI, soak, a colleague's machine) draws the same examples and
+# a failure reproduces. `pytest --hypothesis-profile=explore` draws fresh examples.
+settings.register_profile('default', derandomize=True, database=None)
+settings.register_profile('explore', derandomize=False)
+settings.load_profile('default')
 
 
 @pytest.fixture(scope='session')

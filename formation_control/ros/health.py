@@ -44,7 +44,7 @@ PERIOD_S = 1.0
 #: Minimum wall seconds between two log lines about dropped messages of one cause.
 DROP_LOG_THROTTLE_S = 5.0
 #: Wall seconds a node that refuses its configuration waits for /diagnostics readers.
-CONFIG_ERROR_LINGER_S = 1.0
+CONFIG_ERROR_LINGER_S = 3.0    # covers the slow tail of discovery (2-3 s) under load
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
