@@ -162,16 +162,27 @@ def test_full_torque_cannot_drive_the_wheels_beyond_top_speed(lossless):
     assert wheels.max() > (0.97 if lossless else 0.9) * robot.wheel_speed_max
 
 
-@pytest.mark.skipif(model._integrate_compiled is None, reason='numba not installed')
-def test_compiled_and_numpy_plant_integrators_agree_with_limits_active():
+@pytest.mark.parametrize('kernel', ['compiled', 'interpreted'])
+def test_plant_integrator_kernels_agree_with_limits_active(kernel):
+    """The scalar RK4 loop equals the vectorised numpy one with the actuator limits active.
+
+    Compiled as the plant runs it, or interpreted as the follower node does.
+    """
+    if kernel == 'compiled':
+        pytest.importorskip('numba')
     rng = np.random.default_rng(4)
     state = rng.uniform(-1, 1, (40, 5)) * np.array([10, 10, 3, 3, 3])
     tau = rng.uniform(-400, 400, (40, 2))            # many wheels beyond the torque limit
     coeffs = rng.uniform(-0.5, 0.5, (40, 2, 4))
-    compiled = model.integrate(ROBOT, state, tau, coeffs, 1.3, 0.01, 10)
-    numpy_out = np.empty_like(state)
-    model._integrate_vectorised(ROBOT, state, tau, coeffs, 1.3, 0.01, 10, numpy_out)
-    np.testing.assert_allclose(compiled, numpy_out, rtol=0, atol=1e-12)
+    previous = model._kernel
+    try:
+        assert model.use_kernel(kernel) == kernel
+        scalar = model.integrate(ROBOT, state, tau, coeffs, 1.3, 0.01, 10)
+        assert model.use_kernel('vectorised') == 'vectorised'
+        vectorised = model.integrate(ROBOT, state, tau, coeffs, 1.3, 0.01, 10)
+    finally:
+        model._kernel = previous
+    np.testing.assert_allclose(scalar, vectorised, rtol=0, atol=1e-12)
 
 
 def test_follower_efforts_stay_within_the_torque_limit():

@@ -27,7 +27,6 @@ EXEC_DEPENDS = {
     'visualization_msgs',
     'diagnostic_msgs',
     'python3-numpy',
-    'python3-scipy',
     'python3-yaml',
 }
 

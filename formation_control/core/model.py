@@ -16,6 +16,7 @@ as it can a real robot).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -187,22 +188,22 @@ def _integrate_rk4(consts: tuple[float, float, float, float, float, float, float
             for q, tq in enumerate((t, t + 0.5 * h, t + h)):
                 for ch in range(2):
                     dist[2 * q + ch] = (coeffs[i, ch, 0] + coeffs[i, ch, 1]
-                                        * np.sin(coeffs[i, ch, 2] * tq + coeffs[i, ch, 3]))
+                                        * math.sin(coeffs[i, ch, 2] * tq + coeffs[i, ch, 3]))
             sa, sb = _sat(b, r, tmax, smax, v, w, ta, tb)
             a1v, a1w = _accel(m1, m2, d1, d2, b, c, r, v, w, sa, sb, dist[0], dist[1])
-            k1 = (v * np.cos(th), v * np.sin(th), w, a1v, a1w)
+            k1 = (v * math.cos(th), v * math.sin(th), w, a1v, a1w)
             th2, v2, w2 = th + 0.5 * h * k1[2], v + 0.5 * h * a1v, w + 0.5 * h * a1w
             sa, sb = _sat(b, r, tmax, smax, v2, w2, ta, tb)
             a2v, a2w = _accel(m1, m2, d1, d2, b, c, r, v2, w2, sa, sb, dist[2], dist[3])
-            k2 = (v2 * np.cos(th2), v2 * np.sin(th2), w2, a2v, a2w)
+            k2 = (v2 * math.cos(th2), v2 * math.sin(th2), w2, a2v, a2w)
             th3, v3, w3 = th + 0.5 * h * k2[2], v + 0.5 * h * a2v, w + 0.5 * h * a2w
             sa, sb = _sat(b, r, tmax, smax, v3, w3, ta, tb)
             a3v, a3w = _accel(m1, m2, d1, d2, b, c, r, v3, w3, sa, sb, dist[2], dist[3])
-            k3 = (v3 * np.cos(th3), v3 * np.sin(th3), w3, a3v, a3w)
+            k3 = (v3 * math.cos(th3), v3 * math.sin(th3), w3, a3v, a3w)
             th4, v4, w4 = th + h * k3[2], v + h * a3v, w + h * a3w
             sa, sb = _sat(b, r, tmax, smax, v4, w4, ta, tb)
             a4v, a4w = _accel(m1, m2, d1, d2, b, c, r, v4, w4, sa, sb, dist[4], dist[5])
-            k4 = (v4 * np.cos(th4), v4 * np.sin(th4), w4, a4v, a4w)
+            k4 = (v4 * math.cos(th4), v4 * math.sin(th4), w4, a4v, a4w)
             x += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
             y += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
             th += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
@@ -211,18 +212,41 @@ def _integrate_rk4(consts: tuple[float, float, float, float, float, float, float
         out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4] = x, y, th, v, w
 
 
-_accel: Callable[..., tuple[Any, Any]]
-_sat: Callable[..., tuple[Any, Any]]
-_integrate_compiled: Callable[..., None] | None
-try:    # The plant's inner loop, compiled when numba is there (a 30-100x faster engine).
-    import numba
-    _accel = numba.njit(cache=True)(_accelerations)
-    _sat = numba.njit(cache=True)(_saturate)
-    _integrate_compiled = numba.njit(cache=True)(_integrate_rk4)
-except ImportError:    # pragma: no cover - the same loops, interpreted
-    _accel = _accelerations
-    _sat = _saturate
-    _integrate_compiled = None
+# The plant's inner loop is compiled with numba when it is there (a 30-100x faster engine),
+# on first use: importing the core never imports numba, so a process that does not
+# integrate many robots (a follower node: one robot's observer prediction per step) can
+# keep the interpreted loop and stay small (numba and llvmlite are ~100 MB of RSS).
+_accel: Callable[..., tuple[Any, Any]] = _accelerations
+_sat: Callable[..., tuple[Any, Any]] = _saturate
+_integrate_compiled: Callable[..., None] | None = None
+_kernel: str | None = None       # 'compiled', 'interpreted' or 'vectorised', once chosen
+
+
+def use_kernel(kind: str) -> str:
+    """Choose how ``integrate`` runs; return the kind in use.
+
+    ``compiled``: numba (``vectorised`` without it); ``interpreted``: the same scalar loop in
+    Python (no numba import; the fastest for one robot without numba); ``vectorised``: numpy
+    over all robots at once. All three compute the same RK4 scheme (to round-off).
+    """
+    global _accel, _sat, _integrate_compiled, _kernel
+    if kind not in ('compiled', 'interpreted', 'vectorised'):
+        raise ValueError(f'unknown integration kernel {kind!r}')
+    if kind == 'compiled' and _integrate_compiled is None:
+        try:
+            import numba
+        except ImportError:     # pragma: no cover - the numpy loop instead
+            kind = 'vectorised'
+        else:
+            _accel = numba.njit(cache=True)(_accelerations)
+            _sat = numba.njit(cache=True)(_saturate)
+            _integrate_compiled = numba.njit(cache=True)(_integrate_rk4)
+            # compile (or load from numba's cache) now, not inside the first control step
+            one = np.zeros((1, 5))
+            _integrate_compiled((1.0,) * 7, (1.0, 1.0), one, np.zeros((1, 2)),
+                                np.zeros((1, 2, 4)), 0.0, 0.01, 1, np.empty_like(one))
+    _kernel = kind
+    return kind
 
 
 def integrate(robot: RobotParams, state: np.ndarray, tau_body: np.ndarray,
@@ -242,11 +266,14 @@ def integrate(robot: RobotParams, state: np.ndarray, tau_body: np.ndarray,
     tau = np.ascontiguousarray(tau_body, dtype=float).reshape(-1, 2)
     coeffs = np.ascontiguousarray(disturbance_coeffs, dtype=float).reshape(-1, 2, 4)
     out = np.empty_like(flat)
-    if _integrate_compiled is not None:
-        _integrate_compiled(_constants(robot), _limits(robot), flat, tau, coeffs, float(t0),
-                            float(period), int(substeps), out)
-    else:
+    kernel = _kernel or use_kernel('compiled')
+    if kernel == 'vectorised':
         _integrate_vectorised(robot, flat, tau, coeffs, t0, period, substeps, out)
+    else:
+        run = _integrate_compiled if kernel == 'compiled' else _integrate_rk4
+        assert run is not None
+        run(_constants(robot), _limits(robot), flat, tau, coeffs, float(t0), float(period),
+            int(substeps), out)
     return out.reshape(shape)
 
 

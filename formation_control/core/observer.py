@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from formation_control.core.angles import wrap
 from formation_control.core.model import RobotParams, integrate
@@ -117,9 +116,28 @@ def continuous_poles(robot: RobotParams, gains: ObserverGains) -> np.ndarray:
     return np.append(np.linalg.eigvals(a_open - kc), -gains.c1)
 
 
+def expm(matrix: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring of its Taylor series.
+
+    Scaled to a 1-norm <= 1/2, 18 terms leave a truncation error below 1e-22 of the scaled
+    exponential; enough for the stability checks here, and no scipy import (~30 MB and
+    0.15 s in every node) for one 6x6 exponential at load.
+    """
+    norm = float(np.abs(matrix).sum(axis=0).max()) if matrix.size else 0.0
+    squarings = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
+    scaled = matrix / 2.0 ** squarings
+    result = term = np.eye(matrix.shape[0])
+    for k in range(1, 19):
+        term = term @ scaled / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
 def discrete_radius(robot: RobotParams, gains: ObserverGains, period: float) -> float:
     """Spectral radius of the sampled error map (I - T K C) expm(A T)."""
     a_open, kc = error_matrices(robot, gains)
-    step = (np.eye(6) - period * kc) @ scipy.linalg.expm(a_open * period)
+    step = (np.eye(6) - period * kc) @ expm(a_open * period)
     lateral = abs(1.0 - period * gains.c1)
     return float(max(np.abs(np.linalg.eigvals(step)).max(), lateral))

@@ -33,7 +33,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from formation_control.core import config, faults, inbox
+from formation_control.core import config, faults, inbox, model
 from formation_control.core.config import ConfigError
 from formation_control.core.follower import Follower
 from formation_control.core.inputs import Accepted, Dropped, Incoming
@@ -434,6 +434,9 @@ class FollowerNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the follower node; return its exit status."""
+    # one robot's observer prediction per step: the interpreted RK4 loop (~0.1 ms) spares
+    # the process numba and llvmlite (~100 MB and 0.2 s of imports)
+    model.use_kernel('interpreted')
     return runtime.run_node(FollowerNode, args, FOLLOWER_NODE)
 
 

@@ -375,6 +375,7 @@ class PlantNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the plant node; return its exit status."""
+    model.use_kernel('compiled')    # compiled (or loaded from cache) before the first step
     return runtime.run_node(PlantNode, args, PLANT_NODE)
 
 
