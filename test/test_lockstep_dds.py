@@ -269,3 +269,44 @@ def test_foreign_publishers_are_errors_and_a_clock_jump_changes_nothing(tmp_path
     diff = run.truth[:ref.steps] - ref.truth
     diff[..., 2] = wrap(diff[..., 2])
     assert np.abs(diff).max() < TOLERANCE
+
+
+def test_an_effort_above_the_torque_limit_is_saturated_and_counted(tmp_path: Path) -> None:
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
+    domain_id = next_domain_id()
+    record = tmp_path / 'rec'
+    with probe(domain_id) as p, run_orchestrator(
+            tmp_path, PAPER, '--duration', '3', '--record', str(record), '--no-figures',
+            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+        pid = pid_of(record / 'logs', 'follower_1', proc)
+        pusher = p.node.create_publisher(JointState, '/robot_1/wheel_effort',
+                                         QoSProfile(depth=1))
+        p.spin_until(lambda: pusher.get_subscription_count() >= 1 and p.clock_s >= 1.0,
+                     'sim time 1 s, the plant matched', proc)
+        # follower 1 stopped: the plant waits for its effort of the step it is at
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(0.5)      # the fault: follower 1 stays stopped; the plant waits
+            p.executor.spin_once(timeout_sec=0.1)
+            k = round(p.clock_s / SCN.scenario.control_period)      # the step it is at
+            msg = JointState(name=['left_wheel', 'right_wheel'], effort=[5e5, 5e5])
+            msg.header.stamp = Time(sec=k // 100, nanosec=(k % 100) * 10_000_000)
+            msg.header.frame_id = 'world'
+            pusher.publish(msg)                        # 5000 times the torque limit
+            p.spin_until(lambda: p.clock_s > k * SCN.scenario.control_period,
+                         'the plant took it and went on', proc)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        log = output(proc)
+    assert proc.returncode == 0, log
+    summary = json.loads((record / 'metrics.json').read_text())['dds_run']['plant']
+    assert summary['saturated_efforts'] == {'1': 1, '2': 0, '3': 0}, summary
+    run = bag.read_run(record / 'bag')
+    n1 = run.robot_ids.index(1)
+    # the motors delivered at most wheel_torque_max: robot 1 moved as a robot can
+    step = np.hypot(*np.diff(run.truth[:, n1, :2], axis=0).T)
+    top = SCN.robot.wheel_speed_max * SCN.robot.r * SCN.scenario.control_period
+    assert step.max() <= top * 1.01, (step.max(), top)
