@@ -132,6 +132,8 @@ class Processes:
         scn, params = prepare(RunOptions(config=config, mode=mode, duration=duration,
                                          domain_id=self.domain_id))
         params['/plant']['ros__parameters']['wait_for_recorder'] = wait_for_recorder
+        # a stand-in leader (a replay) has no reliable /clock subscription of its own
+        params['/plant']['ros__parameters']['wait_for_leader_match'] = leader
         log_dir = self.tmp / f'nodes_{self.domain_id}'
         log_dir.mkdir(parents=True, exist_ok=True)
         params_file = log_dir / 'params.yaml'

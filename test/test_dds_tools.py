@@ -202,8 +202,12 @@ def test_replayed_leader_drives_live_followers_and_plant(
         recorder = procs.cli('record_replayed', *record_args(out, domain_id))
         nodes = procs.start_nodes(config, leader=False, wait_for_recorder=True)
         linked = [f'/robot_{f.id}/follower' for f in scn.followers if f.leader_link > 0]
-        wait_for_endpoints(domain_id, [('subscription', '/leader/state', n) for n in linked],
-                           60.0, alive=[recorder])
+        # every follower matched on its edges (cmd_vel advertised): the plant starts as soon
+        # as the stand-in leader is on the graph, before the replay (paced by the wall
+        # clock) runs more than future_tolerance ahead of it
+        wait_for_endpoints(domain_id, [('subscription', '/leader/state', n) for n in linked]
+                           + [('publisher', f'/robot_{f.id}/cmd_vel', f'/robot_{f.id}/follower')
+                              for f in scn.followers], 60.0, alive=[recorder])
         player = procs.cli('replay', 'replay', str(source), '--topics', '/leader/state',
                            '--rate', str(REPLAY_RATE), '--wait-for-subscribers',
                            '--domain-id', str(domain_id), '--node-name', 'leader',

@@ -10,11 +10,11 @@ The node only moves messages: each input is decoded and handed to the follower's
 (:class:`~formation_control.core.inbox.Inbox`: validation, holding, which message step k
 uses, staleness, information age; the engine uses the same rules), each step's inputs go
 to the core :class:`~formation_control.core.follower.Follower`, its outputs are encoded
-and published. What is left here is wall-clock time and the graph: the pose is subscribed
+and published. What is left here is wall-clock time and the graph: cmd_vel is advertised
 only once the step publishers have matched every reader (so the volatile inputs lose
-nothing; the plant waits for it); in lockstep a source is given up on (left out until
-heard again, reported) only when its publisher has left the graph or after
-``neighbour_timeout`` wall seconds of silence; no step for ``stall_timeout`` s: exit
+nothing; the plant waits for that publisher before step 0); in lockstep a source is given
+up on (left out until heard again, reported) only when its publisher has left the graph or
+after ``neighbour_timeout`` wall seconds of silence; no step for ``stall_timeout`` s: exit
 EXIT_STALLED; in realtime a step that ends after the plant's next tick is an overrun.
 
 With a fault file (parameter ``faults``, :mod:`formation_control.core.faults`) the inputs
@@ -77,9 +77,7 @@ TUNABLE = {spec.name: spec for spec in (
               'itself cut off (WARN)', config.positive),
     ParamSpec('future_tolerance', 1.0, 'sim seconds a stamp may be ahead of the node\'s sim '
               'time (later: dropped as future_stamp)', config.positive),
-    ParamSpec('stall_timeout', 6.0, 'wall seconds without a step (after step 0) '
-              'after which the follower ends with an error (the plant or every input gone)',
-              config.positive),
+    lockstep.stall_timeout('the follower ends (the plant or every input gone)'),
 )}
 FAULTS = ParamSpec('faults', '', 'fault injection: network fault file applied to what this '
                    'follower receives (formation_control.core.faults); empty: none',
@@ -123,7 +121,8 @@ class FollowerNode(FormationNode):
         self._steps_done = 0
         self.gain_updates = 0
         self._degraded: tuple = ()
-        self.ready = False                   # matched on every edge; pose subscribed
+        self.ready = False                   # matched on every edge; cmd_vel advertised
+        self._cmd_pub: Any = None
         self.waiter = lockstep.Waiter(self, self.inbox, self._step, self._topic)
         self._inputs = lockstep.HeldInputs(self, {
             source: link.fates.faults.wall_delay_s for source, link in self.inbox.links()
@@ -139,13 +138,13 @@ class FollowerNode(FormationNode):
         self._effort_pub = self.stream_publisher(JointState, robot_topic(rid, 'wheel_effort'))
         self._estimate_pub = self.stream_publisher(Odometry, estimate_topic(rid),
                                                    qos=estimate_qos(reliability))
-        self._cmd_pub = self.stream_publisher(TwistStamped, robot_topic(rid, 'cmd_vel'))
         self._state_pub = self.stream_publisher(Odometry, robot_topic(rid, 'state_estimate'))
         self._disturbance_pub = self.stream_publisher(
             Vector3Stamped, robot_topic(rid, 'disturbance_estimate'))
         self.pose_topic = robot_topic(rid, 'pose')
         self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
+        self.stream_subscription(PoseStamped, self.pose_topic, self.on_pose)
         expected = input_publishers([rid, *self.neighbour_ids])   # another one: ERROR
         for topic in [self.pose_topic, *map(estimate_topic, self.neighbour_ids),
                       *([LEADER_TOPIC] if self.linked else [])]:
@@ -220,10 +219,11 @@ class FollowerNode(FormationNode):
         return scn, robot_id, neighbour_ids
 
     def _start(self) -> None:
-        """Subscribe the pose: every reader of this follower's steps is matched."""
+        """Advertise cmd_vel, the plant's sign: every reader of this follower is matched."""
         self.ready = True
-        self.stream_subscription(PoseStamped, self.pose_topic, self.on_pose)
-        self.get_logger().info('matched on every edge; subscribed to my pose')
+        self._cmd_pub = self.stream_publisher(TwistStamped, robot_topic(self.robot_id,
+                                                                        'cmd_vel'))
+        self.get_logger().info('matched on every edge; cmd_vel advertised')
 
     @property
     def step_index(self) -> int:
@@ -318,7 +318,8 @@ class FollowerNode(FormationNode):
         self._effort_pub.publish(self._effort_encoder.encode(t_ns, out.effort))
         self._estimate_pub.publish(self._estimate_encoder.encode(t_ns, out.leader_estimate,
                                                                  self.inbox.info_age))
-        self._cmd_pub.publish(self._twist_encoder.encode(t_ns, out.cmd))
+        if self._cmd_pub is not None:
+            self._cmd_pub.publish(self._twist_encoder.encode(t_ns, out.cmd))
         self._state_pub.publish(self._state_encoder.encode(t_ns, out.state_estimate))
         self._disturbance_pub.publish(self._vector_encoder.encode(t_ns,
                                                                   out.disturbance_estimate))

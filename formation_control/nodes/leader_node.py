@@ -33,7 +33,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from formation_control.core import config
 from formation_control.core.config import ConfigError
 from formation_control.core.leader import leader_state
-from formation_control.ros import codec, health, parameters, runtime
+from formation_control.ros import codec, health, lockstep, parameters, runtime
 from formation_control.ros.names import (
     CLOCK_TOPIC,
     LEADER_CHILD_FRAME,
@@ -46,7 +46,7 @@ from formation_control.ros.names import (
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import clock_best_effort_qos
+from formation_control.ros.qos import STREAM_DEPTH, clock_best_effort_qos
 
 #: How often the matching (before the first tick) and the stall are checked [s] (wall).
 CHECK_PERIOD_S = 0.02
@@ -58,9 +58,7 @@ SILENT_FROM = ParamSpec('silent_from', NEVER, 'fault injection: sim second from 
                         'leader publishes nothing (-1: never)', config.number)
 SILENT_UNTIL = ParamSpec('silent_until', NEVER, 'fault injection: sim second from which it '
                          'publishes again', config.number)
-STALL_TIMEOUT = ParamSpec('stall_timeout', 6.0, 'wall seconds without a /clock tick (after '
-                          'the first) after which the leader ends with an error',
-                          config.positive)
+STALL_TIMEOUT = lockstep.stall_timeout('the leader ends (no /clock tick)')
 CLOCK_JUMP_MAX = ParamSpec('clock_jump_max', 1.0, 'sim seconds a /clock tick may be ahead '
                            'of the last one (further: dropped as future_stamp, counted)',
                            config.positive)
@@ -111,7 +109,7 @@ class LeaderNode(FormationNode):
         self.steady_timer(CHECK_PERIOD_S, lambda: self.check_stall(
             self.stall_timeout, f'no /clock tick after step {self.last_step}'))
         self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock,
-                                 qos=clock_best_effort_qos())
+                                 qos=clock_best_effort_qos(STREAM_DEPTH))
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         if self.silence is not None:

@@ -43,7 +43,7 @@ from formation_control.core import config, engine, model
 from formation_control.core.angles import wrap, yaw_to_quaternion
 from formation_control.core.inputs import Dropped, check_input
 from formation_control.core.params import Scenario
-from formation_control.ros import codec, domain, health, parameters, runtime
+from formation_control.ros import codec, domain, health, lockstep, parameters, runtime
 from formation_control.ros.names import (
     CLOCK_TOPIC,
     EXIT_DOMAIN_BUSY,
@@ -83,11 +83,6 @@ GRAPH_TIMEOUT = ParamSpec('graph_timeout', 60.0, 'wall seconds to wait for the R
 FOLLOWER_TIMEOUT = ParamSpec('follower_timeout', 2.0, 'lockstep: wall seconds after which a '
                              'silent follower is no longer waited for (its last effort is '
                              'held)', config.positive)
-ALLOWED_NODES = ParamSpec('allowed_nodes', ['*'], 'nodes not of the run that may live on '
-                          'the domain (others: exit EXIT_DOMAIN_BUSY); *: any',
-                          config.string_list, read_only=True)
-STALL_TIMEOUT = ParamSpec('stall_timeout', 6.0, 'wall seconds without a step (after step 0) '
-                          'after which the plant ends the run with an error', config.positive)
 
 
 class PlantNode(FormationNode):
@@ -105,8 +100,9 @@ class PlantNode(FormationNode):
         self.clock_subscribers = [n for n in self.declare(WAIT_FOR_CLOCK_SUBSCRIBERS) if n]
         self.graph_timeout = self.declare(GRAPH_TIMEOUT)
         self.follower_timeout = self.declare(FOLLOWER_TIMEOUT)
-        self.stall_timeout = self.declare(STALL_TIMEOUT)
-        self.allowed_nodes = [n for n in self.declare(ALLOWED_NODES) if n]
+        self.stall_timeout = self.declare(lockstep.stall_timeout('the plant ends the run', True))
+        self.wait_for_leader_match = self.declare(lockstep.WAIT_FOR_LEADER_MATCH)
+        self.allowed_nodes = [n for n in self.declare(domain.ALLOWED_NODES) if n]
 
         self.scn: Scenario = scn
         self.ids = scn.robot_ids
@@ -182,6 +178,8 @@ class PlantNode(FormationNode):
         for rid in self.ids:
             me = follower_fqn(rid)
             want.append(('subscription', robot_topic(rid, 'pose'), me))
+            # advertised once its effort and estimate publishers have matched their readers
+            want.append(('publisher', robot_topic(rid, 'cmd_vel'), me))
             want.append(('publisher', robot_topic(rid, 'wheel_effort'), me))
             want.append(('publisher', robot_topic(rid, 'leader_estimate'), me))
             for j in scn.neighbours_of(rid):
@@ -214,7 +212,8 @@ class PlantNode(FormationNode):
                 missing.append(f'{kind} of node {node!r} on {topic}')
         # the leader's reliable /clock reader (not its best-effort ones) says it has matched
         leader = '/' + LEADER_NODE
-        if not missing and self.readers_present(CLOCK_TOPIC, [leader], reliable=True):
+        if not missing and self.wait_for_leader_match and self.readers_present(
+                CLOCK_TOPIC, [leader], reliable=True):
             missing.append(f'reliable subscription of node {leader!r} on {CLOCK_TOPIC}')
         if not missing:
             pubs = [self._clock_pub, *self._pose_pubs]

@@ -30,6 +30,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from formation_control.core import config
+from formation_control.ros.parameters import ParamSpec
+
 #: Domain ids a run picks from when none is given (inclusive; test/dds_support.py hands
 #: out 102..232, so tests that give their own never meet a picked one).
 PICK_RANGE = (1, 101)
@@ -39,6 +42,12 @@ DISCOVERY_WAIT_S = 1.0
 DISCOVERY_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATIC_PEERS', 'ROS_LOCALHOST_ONLY',
                  'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS',
                  'RMW_IMPLEMENTATION')
+
+
+#: The plant's parameter: nodes not of the run that may live on its domain.
+ALLOWED_NODES = ParamSpec('allowed_nodes', ['*'], 'nodes not of the run that may live on the '
+                          'domain (others: exit EXIT_DOMAIN_BUSY); *: any', config.string_list,
+                          read_only=True)
 
 
 class DomainBusyError(Exception):

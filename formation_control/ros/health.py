@@ -54,6 +54,9 @@ ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
 LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
 
+#: Node name of an endpoint whose node is not discovered yet (rmw's placeholder).
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+
 StatusCallback = Callable[[], tuple[bytes, str, list[tuple[str, Any]]]]
 
 
@@ -129,7 +132,8 @@ class Health:
         out = {}
         for topic, expected in self._expected.items():
             nodes = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in
-                            self.node.get_publishers_info_by_topic(topic)} - {expected})
+                            self.node.get_publishers_info_by_topic(topic)
+                            if i.node_name != UNKNOWN_NODE} - {expected})
             if nodes:
                 out[topic] = nodes
         for topic, nodes in out.items():

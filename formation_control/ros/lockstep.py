@@ -23,11 +23,28 @@ from typing import Any
 
 from rclpy.node import Node
 
+from formation_control.core import config
 from formation_control.core.faults import LEADER
 from formation_control.core.inbox import Inbox, Selection
+from formation_control.ros.parameters import ParamSpec
 
 #: How often held inputs are looked at [s] (wall).
 RELEASE_PERIOD_S = 0.001
+#: Default wall seconds without progress after which a node of the run ends it.
+STALL_TIMEOUT_S = 6.0
+
+#: The plant's parameter: how it knows that the leader is matched.
+WAIT_FOR_LEADER_MATCH = ParamSpec(
+    'wait_for_leader_match', True, 'wait for the leader\'s reliable /clock subscription (made '
+    'once /leader/state has matched every linked follower); false: a stand-in leader (a '
+    'replay) is waited for by any /clock subscription', config.boolean, read_only=True)
+
+
+def stall_timeout(what: str, read_only: bool = False) -> ParamSpec:
+    """Return a node's ``stall_timeout`` parameter (``what``: what the node then does)."""
+    return ParamSpec('stall_timeout', STALL_TIMEOUT_S, 'wall seconds without progress (after '
+                     f'the first step) after which {what} with an error', config.positive,
+                     read_only=read_only)
 
 
 class HeldInputs:

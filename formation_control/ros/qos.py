@@ -84,12 +84,12 @@ def clock_qos() -> QoSProfile:
     return input_qos()
 
 
-def clock_best_effort_qos() -> QoSProfile:
-    """QoS of a /clock reader as rclpy's TimeSource's: best effort, keep last 1, volatile.
+def clock_best_effort_qos(depth: int = 1) -> QoSProfile:
+    """QoS of a /clock reader as rclpy's TimeSource's: best effort, volatile, keep last 1.
 
     It also matches a best-effort /clock publisher (``ros2 bag play --clock``).
     """
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
 

@@ -237,7 +237,9 @@ def read_graph(node: Any, scn: Scenario) -> LiveGraph:
                   if _estimate_source(name) is not None)
 
     def names(infos: Iterable) -> set[str]:
-        return {fqn(i.node_name, i.node_namespace) for i in infos}
+        # an endpoint whose node is not discovered yet has a placeholder name: not counted
+        return {fqn(i.node_name, i.node_namespace) for i in infos
+                if i.node_name != '_NODE_NAME_UNKNOWN_'}
 
     live = LiveGraph()
     for topic in sorted(topics):
