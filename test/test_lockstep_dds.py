@@ -255,8 +255,10 @@ def test_foreign_publishers_are_errors_and_a_clock_jump_changes_nothing(tmp_path
                      'the leader reports the stranger', proc)
         p.spin_until(lambda: int(values_of(p.status('/leader'))['dropped:future_stamp']) >= 1,
                      'the leader dropped the jump', proc)
-        values = values_of(p.status('/robot_3/follower'))
-        assert values['foreign_publishers:/robot_2/leader_estimate'] == f'[{PROBE_NODE}]'
+        p.spin_until(lambda: p.status('/robot_3/follower') is not None and values_of(
+            p.status('/robot_3/follower')).get(
+            'foreign_publishers:/robot_2/leader_estimate') == f'[{PROBE_NODE}]',
+                     'follower 3 lists the stranger', proc)
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
     assert proc.returncode == 0, log
