@@ -123,6 +123,7 @@ class FollowerNode(FormationNode):
         self._degraded: tuple = ()
         self.ready = False                   # matched on every edge; cmd_vel advertised
         self._cmd_pub: Any = None
+        self._summarised = False
         self.waiter = lockstep.Waiter(self, self.inbox, self._step, self._topic)
         self._inputs = lockstep.HeldInputs(self, {
             source: link.fates.faults.wall_delay_s for source, link in self.inbox.links()
@@ -411,10 +412,12 @@ class FollowerNode(FormationNode):
 
     def close(self) -> None:
         """Log what was dropped, left out or skipped; print the one-line JSON summary."""
-        lockstep.print_summary(FOLLOWER_SUMMARY_PREFIX, {
-            'robot_id': self.robot_id, 'step': self.step_index, 'gone': sorted(map(
-                lockstep.source_name, self.waiter.gone)), 'left_out': {
-                self._topic(source): n for source, n in self.inbox.left_out.items() if n}})
+        if not self._summarised:                     # close() may come twice
+            self._summarised = True
+            lockstep.print_summary(FOLLOWER_SUMMARY_PREFIX, {
+                'robot_id': self.robot_id, 'step': self.step_index, 'gone': sorted(map(
+                    lockstep.source_name, self.waiter.gone)), 'left_out': {
+                    self._topic(source): n for source, n in self.inbox.left_out.items() if n}})
         counts: dict[str, Any] = {f'dropped ({cause})': n
                                   for cause, n in self.health.drops.items() if n}
         if self.step_gaps:
