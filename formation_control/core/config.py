@@ -13,6 +13,9 @@ them converts between types (an integer is a number, a boolean is not).
 from __future__ import annotations
 
 import math
+import os
+import reprlib
+import stat
 from collections.abc import Collection, Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -32,23 +35,120 @@ class ConfigError(ValueError):
 
 # -- YAML -----------------------------------------------------------------------------------
 
+#: Largest YAML file or text accepted [bytes]: a generated 1000-follower scenario is ~5.6 MB.
+MAX_YAML_BYTES = 8 * 2**20
+#: Deepest nesting of YAML collections accepted (a scenario needs 4).
+MAX_YAML_DEPTH = 32
+#: Longest string value accepted by :func:`string` [characters].
+MAX_STRING_CHARS = 4096
+#: Longest quote of a bad value in an error message [characters].
+MAX_QUOTE_CHARS = 60
+
+_BASE_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)   # libyaml when present
+
+
+class _StrictLoader(_BASE_LOADER):  # type: ignore[misc]
+    """The safe loader (libyaml if built in) that refuses a key given twice in a mapping."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                if not isinstance(key_node, yaml.ScalarNode):
+                    continue
+                name = self.construct_object(key_node)
+                if isinstance(name, list | dict) or name in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f'duplicate key {short(name)}', key_node.start_mark)
+                seen.add(name)
+        return super().construct_mapping(node, deep)
+
+
+def short(value: Any, limit: int = MAX_QUOTE_CHARS) -> str:
+    """Return a bounded repr of ``value`` (at most about ``limit`` characters)."""
+    if isinstance(value, str) and len(value) > limit:
+        return repr(value[:limit]) + '...'
+    quoter = reprlib.Repr()
+    quoter.maxlevel, quoter.maxdict, quoter.maxlist, quoter.maxtuple = 2, 4, 6, 6
+    quoter.maxstring = quoter.maxother = quoter.maxlong = limit
+    text = quoter.repr(value)
+    return text if len(text) <= limit + 10 else text[:limit] + '...'
+
+
+def one_line(text: str, limit: int = 200) -> str:
+    """Return ``text`` on one line, whitespace collapsed, cut to ``limit`` characters."""
+    text = ' '.join(str(text).split())
+    return text if len(text) <= limit else text[:limit] + '...'
+
+
+def _line(event: Any) -> int | str:
+    mark = event.start_mark
+    return mark.line + 1 if mark is not None else '?'
+
+
+def _check_events(text: str, key: str) -> None:
+    """Refuse aliases and deep nesting from the event stream (no recursion, no expansion)."""
+    depth = 0
+    try:
+        for event in yaml.parse(text, Loader=_BASE_LOADER):
+            if isinstance(event, yaml.AliasEvent):
+                raise ConfigError(key, f'YAML aliases are not accepted (*{short(event.anchor)}'
+                                  f' at line {_line(event)}); write the value out')
+            if isinstance(event, yaml.CollectionStartEvent):
+                depth += 1
+                if depth > MAX_YAML_DEPTH:
+                    raise ConfigError(key, f'YAML nested deeper than {MAX_YAML_DEPTH} levels '
+                                      f'(line {_line(event)})')
+            elif isinstance(event, yaml.CollectionEndEvent):
+                depth -= 1
+    except yaml.YAMLError:
+        return              # invalid YAML: the loader reports where
+
 
 def parse_yaml(text: str, key: str) -> Any:
-    """Parse YAML text (safe loader); ConfigError ``key: not valid YAML`` if it is not."""
+    """Parse YAML text with the package's limits; ConfigError naming ``key`` if refused.
+
+    Refused: text over :data:`MAX_YAML_BYTES`, an alias (no expansion blow-up), nesting
+    deeper than :data:`MAX_YAML_DEPTH`, a key given twice in one mapping, invalid YAML.
+    """
+    if not isinstance(text, str):
+        raise ConfigError(key, f'expected YAML text, got {type(text).__name__}')
+    if len(text) > MAX_YAML_BYTES:
+        raise ConfigError(key, f'YAML text of {len(text)} characters, more than the '
+                          f'{MAX_YAML_BYTES} accepted')
+    _check_events(text, key)
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a safe loader)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f' (line {mark.line + 1}, column {mark.column + 1})' if mark else ''
+        what = ' '.join(x for x in (exc.context, exc.problem) if x) or 'unreadable'
+        raise ConfigError(key, f'not valid YAML: {one_line(what)}{where}') from None
     except yaml.YAMLError as exc:
-        raise ConfigError(key, f'not valid YAML: {exc}') from None
+        what = str(exc).replace('in "<unicode string>",', 'at')
+        raise ConfigError(key, f'not valid YAML: {one_line(what)}') from None
+    except (ValueError, RecursionError, MemoryError) as exc:   # e.g. an int of 10^5 digits
+        raise ConfigError(key, f'not valid YAML: {one_line(str(exc))}') from None
 
 
 def load_yaml_file(path: str | Path, key: str | None = None) -> Any:
-    """Read and parse a YAML file; errors name ``key`` (default: the path)."""
+    """Read and parse a YAML file (UTF-8, at most MAX_YAML_BYTES); errors name ``key``."""
     path = Path(path)
     key = str(path) if key is None else key
     try:
-        text = path.read_text()
+        with path.open('rb') as stream:
+            if not stat.S_ISREG(os.fstat(stream.fileno()).st_mode):
+                raise ConfigError(key, 'not a regular file')
+            data = stream.read(MAX_YAML_BYTES + 1)
     except OSError as exc:
         raise ConfigError(key, f'cannot read: {exc.strerror}') from None
+    if len(data) > MAX_YAML_BYTES:
+        raise ConfigError(key, f'file larger than the {MAX_YAML_BYTES} bytes accepted')
+    try:
+        text = data.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        raise ConfigError(key, f'not UTF-8 text (byte 0x{data[exc.start]:02x} at offset '
+                          f'{exc.start})') from None
     return parse_yaml(text, key)
 
 
@@ -56,7 +156,7 @@ def load_yaml_file(path: str | Path, key: str | None = None) -> Any:
 
 
 def _kind(value: Any) -> str:
-    return f'{type(value).__name__} {value!r}'
+    return f'{type(value).__name__} {short(value)}'
 
 
 def _is_integer(value: Any) -> bool:
@@ -111,7 +211,7 @@ def integer(value: Any, key: str, minimum: int | None = None, maximum: int | Non
 def boolean(value: Any, key: str) -> bool:
     """Check true or false; return it."""
     if not isinstance(value, bool):
-        raise ConfigError(key, f'expected true or false, got {value!r}')
+        raise ConfigError(key, f'expected true or false, got {short(value)}')
     return value
 
 
@@ -119,13 +219,16 @@ def string(value: Any, key: str) -> str:
     """Check a string; return it."""
     if not isinstance(value, str):
         raise ConfigError(key, f'expected a string, got {_kind(value)}')
+    if len(value) > MAX_STRING_CHARS:
+        raise ConfigError(key, f'a string of {len(value)} characters, more than the '
+                          f'{MAX_STRING_CHARS} accepted: {short(value)}')
     return value
 
 
 def choice(value: Any, choices: Collection[str], key: str) -> str:
     """Check a string that is one of ``choices``; return it."""
     if not isinstance(value, str) or value not in choices:
-        raise ConfigError(key, f'must be one of {list(choices)}, got {value!r}')
+        raise ConfigError(key, f'must be one of {list(choices)}, got {short(value)}')
     return value
 
 
@@ -135,14 +238,14 @@ def choice(value: Any, choices: Collection[str], key: str) -> str:
 def int_list(value: Any, key: str) -> list[int]:
     """Check a list (or tuple) of integers; return it as a list."""
     if not isinstance(value, list | tuple) or not all(_is_integer(v) for v in value):
-        raise ConfigError(key, f'expected a list of integers, got {value!r}')
+        raise ConfigError(key, f'expected a list of integers, got {short(value)}')
     return [int(v) for v in value]
 
 
 def string_list(value: Any, key: str) -> list[str]:
     """Check a list (or tuple) of strings; return it as a list."""
     if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
-        raise ConfigError(key, f'expected a list of strings, got {value!r}')
+        raise ConfigError(key, f'expected a list of strings, got {short(value)}')
     return list(value)
 
 
@@ -158,6 +261,8 @@ def known_keys(data: Mapping[Any, Any], allowed: Iterable[str], prefix: str = ''
     allowed = sorted(allowed)
     for name in data:
         if name not in allowed:
+            name = name if isinstance(name, str) and len(name) <= MAX_QUOTE_CHARS else \
+                short(name)
             raise ConfigError(f'{prefix}.{name}' if prefix else str(name),
                               f'unknown key; allowed keys are {allowed}')
 

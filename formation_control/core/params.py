@@ -6,8 +6,7 @@ graph that is not connected or symmetric, no follower linked to the leader, H no
 positive definite (Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not
 stable when sampled, k_b below the leader's acceleration bound (Theorem 1), a sampled
 consensus that is unstable (with the values that would be stable), a leader-frame slot
-that the leader's turns would make reverse.
-
+that the leader's turns would make reverse, a run too long or too large (core/limits.py).
 The ``gains`` section, and each of its groups, may be left out: a missing group is
 designed for the scenario's period, robot and leader (``core/design.py``); a group that
 is given is taken as it is and checked.
@@ -23,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_control.core import config, design
+from formation_control.core import config, design, limits
 from formation_control.core import graph as graph_mod
 from formation_control.core.config import ConfigError
 from formation_control.core.dynamic import DynamicGains
@@ -209,7 +208,8 @@ def _convert(kind: Any, value: Any, key: str) -> Any:
     if origin is tuple:
         args = typing.get_args(kind)
         if not isinstance(value, list | tuple) or len(value) != len(args):
-            raise ConfigError(key, f'expected a list of {len(args)} numbers, got {value!r}')
+            raise ConfigError(key, f'expected a list of {len(args)} numbers, got '
+                              f'{config.short(value)}')
         pairs = enumerate(zip(args, value, strict=True))
         return tuple(_convert(a, v, f'{key}[{i}]') for i, (a, v) in pairs)
     if isinstance(kind, type) and dataclasses.is_dataclass(kind):
@@ -262,10 +262,12 @@ def scenario_from_dict(data: Any) -> Scenario:
     leader = _build(LeaderParams, leader_data, 'leader', allowed=LEADER_KEYS[trajectory])
     robot = _build(RobotParams, data['robot'], 'robot')
     followers_data = data['followers']
-    if not isinstance(followers_data, list) or not followers_data:
-        raise ConfigError('followers', 'expected a non-empty list of followers')
+    n_max = limits.MAX_FOLLOWERS
+    if not isinstance(followers_data, list) or not 0 < len(followers_data) <= n_max:
+        raise ConfigError('followers', f'expected a list of 1 to {n_max} followers')
     followers = tuple(_build(FollowerSpec, f, f'followers[{i}]')
                       for i, f in enumerate(followers_data))
+    limits.check_settings(settings, len(followers))     # before the gain design samples it
     graph_data = data['graph']
     config.mapping(graph_data, 'graph', 'a mapping with key adjacency')
     config.known_keys(graph_data, ['adjacency'], 'graph')
@@ -295,11 +297,13 @@ def _gains(data: Any, settings: Settings, leader: LeaderParams, robot: RobotPara
 def _adjacency(value: Any, n: int) -> np.ndarray:
     key = 'graph.adjacency'
     if not isinstance(value, list) or len(value) != n:
-        raise ConfigError(key, f'expected a {n}x{n} matrix (one row per follower), got {value!r}')
+        raise ConfigError(key, f'expected a {n}x{n} matrix (one row per follower), got '
+                          f'{config.short(value)}')
     rows = []
     for i, row in enumerate(value):
         if not isinstance(row, list) or len(row) != n:
-            raise ConfigError(f'{key}[{i}]', f'expected a row of {n} numbers, got {row!r}')
+            raise ConfigError(f'{key}[{i}]', f'expected a row of {n} numbers, got '
+                              f'{config.short(row)}')
         rows.append([config.number(x, f'{key}[{i}][{j}]') for j, x in enumerate(row)])
     return np.array(rows, dtype=float).reshape(n, n)
 
@@ -307,9 +311,7 @@ def _adjacency(value: Any, n: int) -> np.ndarray:
 def validate(s: Scenario) -> Scenario:
     """Check a scenario's values and the paper's conditions; return it unchanged."""
     st = s.scenario
-    _positive(st, 'scenario', ['duration', 'control_period', 'plant_substeps'])
-    if st.control_period > st.duration:
-        raise ConfigError('scenario.control_period', 'longer than the duration')
+    limits.check_settings(st, len(s.followers))
     _positive(s.robot, 'robot', ['m1', 'm2', 'b', 'r', 'wheel_torque_max', 'wheel_speed_max'])
     _positive(s.robot, 'robot', ['d1', 'd2', 'c'], allow_zero=True)
     _validate_leader(s.leader)

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import yaml
 
-from formation_control.core import config, generators
+from formation_control.core import config, generators, limits
 from formation_control.core.params import scenario_from_dict
 
 #: Most followers a generated scenario may have (the engine runs 1000; DDS far fewer).
-MAX_FOLLOWERS = 1000
+MAX_FOLLOWERS = limits.MAX_FOLLOWERS
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

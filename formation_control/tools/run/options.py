@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from formation_control.core import config
+from formation_control.core import config, limits
 from formation_control.core.config import ConfigError, parse_yaml
 from formation_control.core.faults import load_faults
 from formation_control.core.params import Scenario, load_scenario
@@ -71,11 +71,11 @@ class RunOptions:
             config.positive(self.duration, '--duration')
         if self.domain_id is not None:
             config.integer(self.domain_id, '--domain-id', 0, MAX_DOMAIN_ID)
-        config.positive(self.graph_timeout, '--graph-timeout')
-        for name in ('neighbour_timeout', 'follower_timeout'):
+        for name in ('graph_timeout', 'neighbour_timeout', 'follower_timeout'):
             value = getattr(self, name)
             if value is not None:
                 config.positive(value, f'--{name.replace("_", "-")}')
+                config.number(value, f'--{name.replace("_", "-")}', hi=limits.MAX_TIMEOUT_S)
         if self.leader_silence is not None:
             start, end = self.leader_silence
             if not 0 <= start < end < float('inf'):
@@ -265,6 +265,9 @@ def node_parameters(options: RunOptions, scn: Scenario) -> NodeParameters:
 def prepare(options: RunOptions) -> tuple[Scenario, NodeParameters]:
     """Check everything the run needs; return its scenario and its nodes' parameters."""
     scn = run_scenario(options)
+    if not options.single_process:     # plant, leader, the followers and a recorder
+        processes = 2 + len(scn.followers) + (options.record is not None)
+        limits.check_processes(processes, len(scn.followers))
     if options.faults is not None:
         load_faults(options.faults, scn)
     return scn, node_parameters(options, scn)
