@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from typing import Any
 
 from formation_control.core.config import ConfigError
@@ -147,6 +148,12 @@ def _add_ros_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_params)
 
 
+def _one_line_warning(message: Warning | str, category: type[Warning], filename: str,
+                      lineno: int, line: str | None = None) -> str:
+    """Format a warning as one line, without the source line (the user reads it)."""
+    return f'formation-control: warning: {message}\n'
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``formation-control`` console script."""
     parser = build_parser()
@@ -155,10 +162,12 @@ def main(argv: list[str] | None = None) -> int:
     if ros_args and args.command not in ROS_ARGS_COMMANDS:
         parser.error(f'--ros-args is only accepted by {", ".join(ROS_ARGS_COMMANDS)}')
     args.ros_args = ros_args
+    warnings.formatwarning = _one_line_warning
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
-        print(f'formation-control: config error: {exc}', file=sys.stderr)
+        what = 'bad bag' if type(exc).__name__ == 'BagError' else 'config error'
+        print(f'formation-control: {what}: {exc}', file=sys.stderr)
         return EXIT_CONFIG
     except KeyboardInterrupt:
         print('formation-control: interrupted', file=sys.stderr)

@@ -34,7 +34,8 @@ from typing import Any
 
 from rosbags.rosbag2 import Reader
 
-from formation_control.core import config
+from formation_control.bag.source import BagError, open_bag
+from formation_control.core import config, limits
 from formation_control.core.config import ConfigError
 from formation_control.ros.codec import encode_clock
 from formation_control.ros.names import CLOCK_TOPIC, NS_PER_S
@@ -234,10 +235,12 @@ def replay(args: argparse.Namespace) -> int:
     from formation_control.ros.runtime import make_executor
     from formation_control.ros.session import ros_session
 
-    config.positive(args.rate, '--rate')
-    config.positive(args.wait_timeout, '--wait-timeout')
-    if not (Path(args.bag) / 'metadata.yaml').is_file():
-        raise ConfigError(str(args.bag), 'not a rosbag2 bag directory (no metadata.yaml)')
+    config.number(config.positive(args.rate, '--rate'), '--rate', 1e-3, 1e3)
+    config.number(config.positive(args.wait_timeout, '--wait-timeout'), '--wait-timeout',
+                  hi=limits.MAX_TIMEOUT_S)
+    if open_bag(args.bag).recovered:      # BagError (one line) if it cannot be read
+        raise BagError(str(args.bag), 'its index or metadata.yaml is damaged; replay needs '
+                       f'them: run formation-control bag reindex {args.bag}')
     with Reader(args.bag) as reader:
         connections = select_connections(reader.connections, args.topics, args.clock)
         if not connections and not args.clock:

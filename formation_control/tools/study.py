@@ -164,9 +164,7 @@ def report(args: argparse.Namespace) -> int:
     from formation_control import analysis, bag
 
     path = Path(args.bag)
-    if not (path / 'metadata.yaml').exists():
-        raise ConfigError(str(path), 'not a rosbag2 bag directory (no metadata.yaml)')
-    run = bag.read_run(path)
+    run = bag.read_run(path)      # BagError (one line) if it cannot be read
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     metrics = analysis.metrics(run)
