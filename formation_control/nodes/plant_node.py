@@ -23,6 +23,7 @@ the followers no longer waited for (WARN).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import sys
@@ -115,7 +116,8 @@ class PlantNode(FormationNode):
         self.timed_out: dict[int, float] = {}    # robot id -> sim time it was given up on
         self._started_wait = time.monotonic()
         self._step_published_at = 0.0
-        self._latencies_ms: list[float] = []    # pose k published -> effort k received
+        # pose k published -> effort k received, of the last 10^4 steps (bounded memory)
+        self._latencies_ms: collections.deque[float] = collections.deque(maxlen=10_000)
         self._run_started = 0.0
         self._tick_timer = None
         self.summary: dict | None = None

@@ -13,6 +13,7 @@ import contextlib
 import ctypes
 import dataclasses
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -33,6 +34,9 @@ STDERR_TAIL_LINES = 25
 WATCH_PERIOD_S = 0.2
 
 _PR_SET_PDEATHSIG = 1
+#: Where Fast DDS keeps its shared-memory segments and port files, and their prefix.
+SHM_DIR = Path('/dev/shm')
+SHM_PREFIX = 'fastrtps_'
 
 
 def log(message: str, stream: TextIO | None = None) -> None:
@@ -110,6 +114,7 @@ def stop(procs: Sequence[NodeProcess], grace_s: float = STOP_GRACE_S) -> None:
     for p in running:
         p.stopped_by_us = True
         p.signal(signal.SIGINT)
+    leftovers: set[str] = set()
     for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, TERM_GRACE_S)):
         deadline = time.monotonic() + wait_s
         for p in running:
@@ -118,10 +123,54 @@ def stop(procs: Sequence[NodeProcess], grace_s: float = STOP_GRACE_S) -> None:
                     p.process.wait(timeout=max(0.0, deadline - time.monotonic()))
         running = [p for p in running if p.returncode is None]
         for p in running:
+            if sig == signal.SIGKILL and p.process is not None:
+                leftovers |= shm_files(p.process.pid)     # while it still maps them
             p.signal(sig)
     for p in running:
         if p.process is not None:
             p.process.wait()
+    if leftovers:
+        removed = remove_shm_files(leftovers)
+        log(f'removed {len(removed)} Fast DDS shared-memory files of the killed processes '
+            f'from {SHM_DIR}', sys.stderr)
+
+
+def shm_files(pid: int) -> set[str]:
+    """Names of the Fast DDS files in /dev/shm that process ``pid`` maps or holds open."""
+    paths: set[str] = set()
+    with contextlib.suppress(OSError):
+        with open(f'/proc/{pid}/maps', encoding='ascii', errors='replace') as maps:
+            paths.update(line.rsplit(None, 1)[-1] for line in maps if SHM_PREFIX in line)
+    with contextlib.suppress(OSError):
+        for fd in os.listdir(f'/proc/{pid}/fd'):
+            with contextlib.suppress(OSError):
+                paths.add(os.readlink(f'/proc/{pid}/fd/{fd}'))
+    return {Path(x).name for x in paths
+            if x.startswith((f'{SHM_DIR}/{SHM_PREFIX}', f'{SHM_DIR}/sem.{SHM_PREFIX}'))}
+
+
+def remove_shm_files(names: set[str]) -> list[str]:
+    """Remove those of ``names`` (and their ``_el`` lock and ``sem.*_mutex``) no live process uses.
+
+    A port file a live participant still maps (another run, another user's node) stays.
+    """
+    candidates = set(names)
+    for name in names:
+        base = name.removesuffix('_el')
+        candidates |= {base, f'{base}_el', f'sem.{base}_mutex'}
+    busy: set[str] = set()
+    for entry in os.listdir('/proc'):
+        if entry.isdigit():
+            busy |= shm_files(int(entry))
+    removed = []
+    uid = os.getuid()
+    for name in sorted(candidates - busy):
+        path = SHM_DIR / name
+        with contextlib.suppress(OSError):
+            if path.is_file() and path.stat().st_uid == uid:
+                path.unlink()
+                removed.append(name)
+    return removed
 
 
 class Interrupt:
