@@ -73,6 +73,12 @@ def cmd_graph(args: argparse.Namespace) -> int:
     return graph.check(args)
 
 
+def cmd_bag_reindex(args: argparse.Namespace) -> int:
+    """Rebuild a bag's index and metadata from its data files (see bag.reindex)."""
+    from formation_control.bag import reindex
+    return reindex.command(args)
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     """Write the ROS 2 params file of a scenario (see tools.params_file)."""
     from formation_control.tools import params_file
@@ -113,6 +119,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('bag', help='bag directory')
     p.add_argument('--out', required=True, help='output directory')
     p.set_defaults(func=study.report)
+
+    p = sub.add_parser('bag', help='bags: reindex (readable again after a crash)')
+    bag_sub = p.add_subparsers(dest='bag_command', required=True)
+    p = bag_sub.add_parser('reindex', help='rebuild a bag\'s index and metadata.yaml from its '
+                           'data files (the original is kept as BAG.orig)')
+    p.add_argument('bag', help='bag directory')
+    p.set_defaults(func=cmd_bag_reindex)
 
     _add_ros_commands(sub)
     return parser

@@ -10,6 +10,7 @@ complete chunk; a warning says how many bytes were lost. Importable without rclp
 
 from __future__ import annotations
 
+import sqlite3
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -95,10 +96,10 @@ def open_bag(path: str | Path) -> BagSource:
     custom = _custom(info)
     storage = str(info.get('storage_identifier', '')) if info else ''
     if info is None:
-        files = mcap_files(path, None)
+        files = mcap_files(path, None) or sorted(path.glob('*.db3'))
         if not files:
-            raise BagError(str(path), 'not a rosbag2 bag (no metadata.yaml and no .mcap '
-                           'file)')
+            raise BagError(str(path), 'not a rosbag2 bag (no metadata.yaml and no .mcap or '
+                           '.db3 file)')
         warnings.warn(f'{path}: no {METADATA} (recorder killed?); reading '
                       f'{", ".join(f.name for f in files)} sequentially; run: '
                       f'formation-control bag reindex {path}', BagWarning, stacklevel=2)
@@ -131,8 +132,29 @@ def _what(exc: BaseException) -> str:
 def _recovering(path: Path, files: list[Path], custom: dict[str, str]) -> BagSource:
     def messages() -> Iterator[tuple[str, str, int, bytes]]:
         for file in files:
-            yield from read_mcap_file(file)
-    return BagSource(path, 'mcap', custom, True, messages)
+            yield from (read_sqlite_file(file) if file.suffix == '.db3' else
+                        read_mcap_file(file))
+    storage = 'sqlite3' if files and files[0].suffix == '.db3' else 'mcap'
+    return BagSource(path, storage, custom, True, messages)
+
+
+def read_sqlite_file(file: Path) -> Iterator[tuple[str, str, int, bytes]]:
+    """Yield the messages of one rosbag2 sqlite3 file (its committed rows), in write order."""
+    try:
+        db = sqlite3.connect(f'file:{file}', uri=True)
+    except sqlite3.Error as exc:
+        raise BagError(str(file), f'cannot open the database: {_what(exc)}') from None
+    try:
+        topics = {int(tid): (str(name), str(msgtype)) for tid, name, msgtype in
+                  db.execute('SELECT id, name, type FROM topics')}
+        rows = db.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id')
+        for tid, stamp, data in rows:
+            if tid in topics and isinstance(data, bytes) and isinstance(stamp, int):
+                yield (*topics[tid], stamp, data)
+    except sqlite3.Error as exc:
+        raise BagError(str(file), f'cannot read the database: {_what(exc)}') from None
+    finally:
+        db.close()
 
 
 def read_mcap_file(file: Path) -> Iterator[tuple[str, str, int, bytes]]:

@@ -10,7 +10,9 @@ leader estimate where the follower nodes put it. Importable without rclpy.
 
 from __future__ import annotations
 
+import contextlib
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
@@ -74,6 +76,17 @@ SCENARIO_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE,
                    False)
 
 
+#: A recorder's data reaches the disk every FLUSH_BYTES of messages or FLUSH_PERIOD_S wall
+#: seconds (an MCAP chunk closed and flushed, a sqlite3 commit), so that a recorder killed
+#: -9 leaves at most that much unwritten.
+FLUSH_BYTES = 64 * 1024
+FLUSH_PERIOD_S = 0.5
+
+
+class BagWriteError(OSError):
+    """Writing the bag failed (a full disk): the message says where and what is safe."""
+
+
 def normalise_msgtype(msgtype: str) -> str:
     """Return ``pkg/msg/Name`` for ``pkg/Name`` or ``pkg/msg/Name``."""
     parts = msgtype.split('/')
@@ -107,6 +120,9 @@ class BagWriter:
         self._topics: dict[str, Connection] = {}
         self._lock = threading.Lock()
         self._count = 0
+        self._safe = 0                   # messages on disk (complete chunks, committed)
+        self._flushed_at = time.monotonic()
+        self.failure: str | None = None  # why writing stopped (a full disk), None if it did not
 
     @property
     def is_open(self) -> bool:
@@ -117,6 +133,11 @@ class BagWriter:
     def message_count(self) -> int:
         """Number of messages written so far."""
         return self._count
+
+    @property
+    def safe_count(self) -> int:
+        """Messages already on disk (complete MCAP chunks, committed sqlite3 rows)."""
+        return self._safe
 
     @property
     def topics(self) -> dict[str, str]:
@@ -145,12 +166,24 @@ class BagWriter:
             self._closed = True
             try:
                 writer.close()
+                self._safe = self._count
+            except OSError as exc:       # the disk is full: what is on it stays readable
+                failed_before = self.failure is not None
+                self.failure = self.failure or self._failure_text(exc)
+                with contextlib.suppress(Exception):
+                    writer.abort()
+                if not failed_before:
+                    raise BagWriteError(self.failure) from None
             except BaseException:
                 try:
                     writer.abort()
                 except Exception:  # already failing: keep the first error
                     pass
                 raise
+
+    def _failure_text(self, exc: OSError) -> str:
+        return (f'cannot write the bag {self.path}: {exc.strerror or exc}; '
+                f'{self._safe} messages are safe in it')
 
     def __enter__(self) -> BagWriter:
         """Open the bag."""
@@ -218,8 +251,33 @@ class BagWriter:
         """Write an already CDR-serialised message (as rclpy delivers it) at ``timestamp_ns``."""
         conn = self._connection(topic)
         with self._lock:
-            self._require_open().write(conn, int(timestamp_ns), cdr_bytes)
-            self._count += 1
+            if self.failure is not None:
+                raise BagWriteError(self.failure)
+            writer = self._require_open()
+            try:
+                writer.write(conn, int(timestamp_ns), cdr_bytes)
+                self._count += 1
+                self._flush_if_due(writer)
+            except OSError as exc:        # a full disk, a file-size limit
+                self.failure = self._failure_text(exc)
+                raise BagWriteError(self.failure) from None
+
+    def _flush_if_due(self, writer: Writer) -> None:
+        """Put what was written on disk every FLUSH_BYTES or FLUSH_PERIOD_S (kill -9 safe)."""
+        storage = writer.storage
+        now = time.monotonic()
+        if self.storage == 'mcap':
+            pending = storage.chunk.bio.tell()  # type: ignore[union-attr]
+            if pending and (pending >= FLUSH_BYTES or now - self._flushed_at >= FLUSH_PERIOD_S):
+                storage.close_chunk()  # type: ignore[union-attr]
+                storage.bio.flush()  # type: ignore[union-attr]
+            else:
+                return
+        elif now - self._flushed_at >= FLUSH_PERIOD_S:
+            storage.conn.commit()  # type: ignore[union-attr]
+        else:
+            return
+        self._safe, self._flushed_at = self._count, now
 
 
 def _plain(value: Any) -> Any:

@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Any
 
 from formation_control.bag import BagWriter
+from formation_control.bag.writer import BagWriteError
 from formation_control.core import config
 from formation_control.core.config import ConfigError
 from formation_control.ros import health, runtime
@@ -60,6 +61,9 @@ class RecorderNode(FormationNode):
         """Level, message and values of the recorder's /diagnostics status."""
         count = self._writer.message_count
         state = 'recording' if self._writer.is_open else 'closed'
+        if self._writer.failure is not None:
+            return health.ERROR, self._writer.failure, [
+                ('bag', self.path), ('messages', self._writer.safe_count), ('state', 'failed')]
         return health.OK, f'{state}: {count} messages in {self.path}', [
             ('bag', self.path), ('messages', count), ('state', state),
             ('topics_not_yet_found', len(self.recorder.waiting_for))]
@@ -73,8 +77,15 @@ class RecorderNode(FormationNode):
         """Close the bag (idempotent)."""
         if self._writer.is_open:
             count = self._writer.message_count
-            self._writer.close()
-            if self.context.ok():
+            try:
+                self._writer.close()
+            except BagWriteError as exc:     # the disk filled up at the end: one line
+                self.get_logger().error(f'recording stopped: {exc}')
+                return
+            if self._writer.failure is not None:
+                self.get_logger().error(f'bag {self._writer.path} closed after a write error: '
+                                        f'{self._writer.failure}')
+            elif self.context.ok():
                 self.get_logger().info(f'bag {self._writer.path} closed: {count} messages')
 
 

@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from formation_control.bag import BagWriter
+from formation_control.bag.writer import BagWriteError
 from formation_control.ros.interfaces import ensure_message_type, message_class
 from formation_control.ros.node import FormationNode
 from formation_control.ros.qos import bag_qos, subscription_qos
@@ -55,6 +56,7 @@ class TopicRecorder:
         self.include_hidden = include_hidden
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, str] = {}       # topic -> why it is not recorded
+        self.failure: str | None = None         # why writing stopped (a full disk)
         self._on_message = on_message
         self._on_subscribe = on_subscribe
         self._clock = node.get_clock()
@@ -113,7 +115,13 @@ class TopicRecorder:
         counted = self._on_message
 
         def record(data: bytes) -> None:
-            write(connection, clock.now().nanoseconds, data)
+            try:
+                write(connection, clock.now().nanoseconds, data)
+            except BagWriteError as exc:      # a full disk: one line, the run goes on
+                if self.failure is None:
+                    self.failure = str(exc)
+                    self.node.get_logger().error(f'recording stopped: {exc}')
+                return
             counts[topic] += 1
             if counted is not None:
                 counted(topic)

@@ -28,9 +28,10 @@ from pathlib import Path
 from typing import Any
 
 from formation_control.bag import BagWriter
+from formation_control.bag.writer import BagWriteError
 from formation_control.core import config
 from formation_control.core.config import ConfigError
-from formation_control.ros.names import STORAGES
+from formation_control.ros.names import EXIT_FAILED, STORAGES
 from formation_control.ros.session import add_ros_arguments, effective_domain_id
 
 #: Wall seconds the recorder keeps taking queued messages after the stop.
@@ -111,7 +112,7 @@ def record(args: argparse.Namespace) -> int:
             deadline = None if args.duration is None else started + args.duration
             while not stop.is_set():
                 remaining = 0.1 if deadline is None else deadline - time.monotonic()
-                if remaining <= 0:
+                if remaining <= 0 or recorder.failure is not None:     # a full disk
                     break
                 executor.spin_once(timeout_sec=min(0.1, remaining))
             if stop.is_set():
@@ -121,12 +122,18 @@ def record(args: argparse.Namespace) -> int:
         except (KeyboardInterrupt, ExternalShutdownException):
             stopped_by = 'a second signal'
         finally:
-            writer.close()
+            with contextlib.suppress(BagWriteError):    # reported below, one line
+                writer.close()
             if node is not None:
                 with contextlib.suppress(Exception):
                     node.destroy_node()
             executor.shutdown(timeout_sec=0)
+    if writer.failure is not None:
+        stopped_by = 'a write error'
     _report(args, writer, recorder, stopped_by, time.monotonic() - started)
+    if writer.failure is not None:
+        _log(f'recording stopped: {writer.failure}', sys.stderr)
+        return EXIT_FAILED
     return 0
 
 
