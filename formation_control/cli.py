@@ -18,7 +18,7 @@ import warnings
 from typing import Any
 
 from formation_control.core.config import ConfigError
-from formation_control.ros.names import EXIT_CONFIG, EXIT_INTERRUPTED, STORAGES
+from formation_control.ros.names import EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, STORAGES
 from formation_control.ros.session import split_ros_args
 from formation_control.ros.share import default_config
 from formation_control.tools import scenario, study
@@ -182,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
         what = 'bad bag' if type(exc).__name__ == 'BagError' else 'config error'
         print(f'formation-control: {what}: {exc}', file=sys.stderr)
         return EXIT_CONFIG
+    except OSError as exc:      # a full disk, a file-size limit, an unwritable --out
+        print(f'formation-control: error: {exc}', file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print('formation-control: interrupted', file=sys.stderr)
         return EXIT_INTERRUPTED
