@@ -110,9 +110,7 @@ def open_bag(path: str | Path) -> BagSource:
     except Exception as exc:   # noqa: BLE001 (any damage in any file: one line)
         if storage != 'mcap' or not mcap_files(path, info):
             raise BagError(str(path), f'cannot read the bag: {_what(exc)}') from None
-        warnings.warn(f'{path}: {_what(exc)}; reading the MCAP data sequentially',
-                      BagWarning, stacklevel=2)
-        return _recovering(path, mcap_files(path, info), custom)
+        return _recovering(path, mcap_files(path, info), custom)   # warns what it lost
 
     def messages() -> Iterator[tuple[str, str, int, bytes]]:
         try:

@@ -18,8 +18,9 @@ from typing import TextIO
 
 from formation_control.core import design
 from formation_control.core.config import ConfigError, positive
-from formation_control.core.params import Scenario, load_scenario
+from formation_control.core.params import Scenario, load_scenario, scenario_from_dict
 from formation_control.core.recording import RunArrays
+from formation_control.ros.names import SCENARIO_TOPIC
 
 #: The paper's comparisons (section 4): variant name -> changes to the scenario's variant
 #: (``comm_noise_std`` None: filled in from --noise-std). ``noise_backstepping`` is the
@@ -162,9 +163,15 @@ def compare(args: argparse.Namespace) -> int:
 def report(args: argparse.Namespace) -> int:
     """Turn a bag written by this project into metrics.json and figures."""
     from formation_control import analysis, bag
+    from formation_control.bag.source import BagError
 
     path = Path(args.bag)
     run = bag.read_run(path)      # BagError (one line) if it cannot be read
+    try:                          # the metrics need the formation: trust nothing in the bag
+        scenario_from_dict(run.scenario)
+    except ConfigError as exc:
+        raise BagError(str(path), f'no usable {SCENARIO_TOPIC} in the bag, the metrics need '
+                       f'it ({exc})') from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     metrics = analysis.metrics(run)
