@@ -4,12 +4,13 @@
 data files with ``rosbags``. A bag it cannot read raises one :class:`BagError` naming the
 file and the problem. An MCAP bag whose index or ``metadata.yaml`` is damaged or missing
 (a recorder killed -9, a full disk, a truncated copy) is read again sequentially, record
-by record (the ``mcap`` library's stream reader, bounded record sizes), up to its last
+by record (bounded record sizes, every field bounds-checked), up to its last
 complete chunk; a warning says how many bytes were lost. Importable without rclpy.
 """
 
 from __future__ import annotations
 
+import mmap
 import sqlite3
 import warnings
 from collections.abc import Iterator
@@ -17,8 +18,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
 from rosbags.rosbag2 import Reader
 
 from formation_control.core.config import ConfigError, load_yaml_file, one_line
@@ -155,6 +154,60 @@ def read_sqlite_file(file: Path) -> Iterator[tuple[str, str, int, bytes]]:
         db.close()
 
 
+class _TruncatedError(Exception):
+    """The file ends inside a record."""
+
+
+_MAGIC = b'\x89MCAP0\r\n'
+_SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _FOOTER = 0x03, 0x04, 0x05, 0x06, 0x02
+
+
+def _records(data: memoryview) -> Iterator[tuple[int, memoryview]]:
+    """Yield the (opcode, body) of each complete record of an MCAP record stream."""
+    at = 0
+    while at < len(data):
+        if len(data) - at < 9:
+            raise _TruncatedError(f'a record header cut at byte {at}')
+        opcode, length = data[at], int.from_bytes(data[at + 1:at + 9], 'little')
+        if length > MAX_RECORD_BYTES or at + 9 + length > len(data):
+            raise _TruncatedError(f'a record of {length} bytes at byte {at} that the file '
+                                  'does not hold')
+        yield opcode, data[at + 9:at + 9 + length]
+        at += 9 + length
+
+
+class _Fields:
+    """Little-endian fields of one MCAP record body, bounds-checked."""
+
+    def __init__(self, body: memoryview) -> None:
+        self.body, self.at = body, 0
+
+    def take(self, n: int) -> memoryview:
+        if n < 0 or self.at + n > len(self.body):
+            raise ValueError('a field runs past its record')
+        self.at += n
+        return self.body[self.at - n:self.at]
+
+    def uint(self, n: int) -> int:
+        return int.from_bytes(self.take(n), 'little')
+
+    def string(self) -> str:
+        return bytes(self.take(self.uint(4))).decode('utf-8', errors='replace')
+
+
+def _chunk_records(body: memoryview) -> memoryview:
+    from rosbags.rosbag2.storage_mcap import decompress
+
+    fields = _Fields(body)
+    fields.take(16)                                  # message start and end time
+    size, crc = fields.uint(8), fields.uint(4)
+    compression = fields.string()
+    if size > MAX_RECORD_BYTES:
+        raise ValueError(f'a chunk of {size} bytes uncompressed')
+    data = bytes(fields.take(fields.uint(8)))
+    return memoryview(decompress(data, compression, size, crc))
+
+
 def read_mcap_file(file: Path) -> Iterator[tuple[str, str, int, bytes]]:
     """Yield the messages of one MCAP file up to its last complete record (chunk).
 
@@ -165,23 +218,42 @@ def read_mcap_file(file: Path) -> Iterator[tuple[str, str, int, bytes]]:
     channels: dict[int, tuple[str, str]] = {}
     size = file.stat().st_size
     with file.open('rb') as stream:
-        reader = StreamReader(stream, record_size_limit=MAX_RECORD_BYTES)
-        good, count = 0, 0
-        try:
-            for record in reader.records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ''))
-                elif isinstance(record, Message) and record.channel_id in channels:
-                    topic, msgtype = channels[record.channel_id]
-                    count += 1
-                    yield topic, msgtype, int(record.log_time), bytes(record.data)
-                good = stream.tell()
-        except Exception as exc:   # noqa: BLE001 (a truncated or damaged file)
-            if good == 0 and count == 0 and not channels:
-                raise BagError(str(file), f'not a readable MCAP file: {_what(exc)}') from None
-            lost = size - good
-            warnings.warn(f'{file}: damaged or truncated ({_what(exc)}); recovered {count} '
-                          f'messages, lost the last {lost} of {size} bytes', BagWarning,
-                          stacklevel=2)
+        if size < len(_MAGIC) or stream.read(len(_MAGIC)) != _MAGIC:
+            raise BagError(str(file), 'not a readable MCAP file (no MCAP magic at its start)')
+        mapped = mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ)
+    data = memoryview(mapped)
+    good, count, problem = 8, 0, ''
+    try:
+        for opcode, body in _records(data[8:]):
+            inner = _records(_chunk_records(body)) if opcode == _CHUNK else [(opcode, body)]
+            batch = []
+            for code, rec in inner:
+                fields = _Fields(rec)
+                if code == _SCHEMA:
+                    sid = fields.uint(2)
+                    schemas[sid] = fields.string()
+                elif code == _CHANNEL:
+                    cid, sid = fields.uint(2), fields.uint(2)
+                    channels[cid] = (fields.string(), schemas.get(sid, ''))
+                elif code == _MESSAGE:
+                    cid = fields.uint(2)
+                    fields.take(4)                   # sequence
+                    stamp = fields.uint(8)
+                    fields.take(8)                   # publish time
+                    if cid in channels:
+                        batch.append((*channels[cid], stamp, bytes(rec[fields.at:])))
+            for message in batch:                    # a chunk counts only when it is whole
+                count += 1
+                yield message
+            good += 9 + len(body)
+            if opcode == _FOOTER:
+                return
+        problem = 'no footer'
+    except _TruncatedError as exc:
+        problem = str(exc)
+    except Exception as exc:   # noqa: BLE001 (a damaged chunk: keep what came before)
+        problem = _what(exc)
+    if count == 0 and not channels:
+        raise BagError(str(file), f'not a readable MCAP file ({problem})')
+    warnings.warn(f'{file}: damaged or truncated ({problem}); recovered {count} messages, '
+                  f'lost the last {size - good} of {size} bytes', BagWarning, stacklevel=2)
