@@ -175,7 +175,7 @@ with Reader(sys.argv[1]) as reader:
     for conn, stamp, data in reader.messages():
         out.write_raw(conn.topic, stamp, data)
     time.sleep(0.6)
-    out.write_raw(conn.topic, stamp, data)     # past FLUSH_PERIOD_S: everything on disk
+    out.write_raw(conn.topic, stamp + 1, data)  # newer, past FLUSH_PERIOD_S: all on disk
 print('written', flush=True)
 time.sleep(60)
 """

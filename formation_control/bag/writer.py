@@ -77,8 +77,8 @@ SCENARIO_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE,
 
 
 #: A recorder's data reaches the disk every FLUSH_BYTES of messages or FLUSH_PERIOD_S wall
-#: seconds (an MCAP chunk closed and flushed, a sqlite3 commit), so that a recorder killed
-#: -9 leaves at most that much unwritten.
+#: seconds (an MCAP chunk closed and flushed, a sqlite3 commit; with the next message), so
+#: that a recorder killed -9 leaves at most about that much unwritten.
 FLUSH_BYTES = 64 * 1024
 FLUSH_PERIOD_S = 0.5
 
@@ -255,20 +255,27 @@ class BagWriter:
                 raise BagWriteError(self.failure)
             writer = self._require_open()
             try:
+                self._flush_if_due(writer, int(timestamp_ns))
                 writer.write(conn, int(timestamp_ns), cdr_bytes)
                 self._count += 1
-                self._flush_if_due(writer)
             except OSError as exc:        # a full disk, a file-size limit
                 self.failure = self._failure_text(exc)
                 raise BagWriteError(self.failure) from None
 
-    def _flush_if_due(self, writer: Writer) -> None:
-        """Put what was written on disk every FLUSH_BYTES or FLUSH_PERIOD_S (kill -9 safe)."""
+    def _flush_if_due(self, writer: Writer, timestamp_ns: int) -> None:
+        """Put what was written on disk every FLUSH_BYTES or FLUSH_PERIOD_S (kill -9 safe).
+
+        An MCAP chunk is closed only before a message newer than all of it: readers order
+        messages of equal time by their offset in the chunk, so a tie split over two chunks
+        would come back in the wrong order.
+        """
         storage = writer.storage
         now = time.monotonic()
         if self.storage == 'mcap':
-            pending = storage.chunk.bio.tell()  # type: ignore[union-attr]
-            if pending and (pending >= FLUSH_BYTES or now - self._flushed_at >= FLUSH_PERIOD_S):
+            chunk = storage.chunk  # type: ignore[union-attr]
+            pending = chunk.bio.tell()
+            due = pending >= FLUSH_BYTES or now - self._flushed_at >= FLUSH_PERIOD_S
+            if pending and due and timestamp_ns > chunk.message_end_time:
                 storage.close_chunk()  # type: ignore[union-attr]
                 storage.bio.flush()  # type: ignore[union-attr]
             else:
