@@ -113,3 +113,46 @@ def test_h_matrix_positive_definite_for_valid_graphs():
     # and not without a leader link
     adjacency, _ = random_connected_graph(5, 2, 1, rng)
     assert np.linalg.eigvalsh(h_matrix(adjacency, np.zeros(5))).min() == pytest.approx(0, abs=1e-9)
+
+
+# -- sampled kinematic gains (core/sampled.py) ----------------------------------------------
+
+@pytest.mark.parametrize('controller, k1, accepted', [
+    # shunting: k1 < A / (B T) = 2 / (1 * 0.01) = 200
+    ('shunting', 199.0, True), ('shunting', 200.0, False), ('shunting', 1e9, False),
+    # the baselines: k1 < 2 / T = 200
+    ('backstepping', 199.0, True), ('backstepping', 200.0, False), ('smc', 1e9, False),
+])
+def test_k1_beyond_the_sampled_along_track_bound_is_refused(paper_dict, controller, k1,
+                                                            accepted):
+    data = mutate(paper_dict, 'variant.controller', controller)
+    data.setdefault('gains', {}).setdefault('kinematic', {})['k1'] = k1
+    if accepted:
+        assert scenario_from_dict(data).gains.kinematic.k1 == k1
+        return
+    with pytest.raises(ConfigError) as info:
+        scenario_from_dict(data)
+    assert info.value.key == 'gains.kinematic.k1'
+    assert 'unstable when sampled at control_period 0.01 s' in info.value.reason
+    assert 'below' in info.value.reason and '200' in info.value.reason
+
+
+def test_the_along_track_bound_is_where_the_sampled_map_leaves_the_unit_circle():
+    from formation_control.core import sampled
+    from formation_control.core.kinematic import KinematicGains
+
+    period = 0.01
+    for a, b in ((2.0, 1.0), (5.0, 0.5), (0.5, 3.0)):
+        limit = sampled.along_track_limit(KinematicGains(A=a, B=b), period, 'shunting')
+        below = sampled.along_track_matrix(KinematicGains(k1=0.999 * limit, A=a, B=b), period)
+        above = sampled.along_track_matrix(KinematicGains(k1=1.001 * limit, A=a, B=b), period)
+        assert sampled.radius(below) < 1.0 < sampled.radius(above), (a, b)
+
+
+def test_lateral_gains_unstable_when_sampled_are_refused(paper_dict):
+    data = copy.deepcopy(paper_dict)
+    data.setdefault('gains', {}).setdefault('kinematic', {})['k3'] = 300.0
+    with pytest.raises(ConfigError) as info:
+        scenario_from_dict(data)
+    assert info.value.key == 'gains.kinematic.k3'
+    assert 'lateral-heading tracking error unstable when sampled' in info.value.reason

@@ -105,6 +105,12 @@ def acceleration_bounds(p: LeaderParams, duration: float, dt: float = 1e-3) -> t
     return float(dv.max(initial=0.0)), float(dw.max(initial=0.0))
 
 
+def peak_speed(p: LeaderParams, duration: float, dt: float = 1e-2) -> float:
+    """Largest leader speed v0 over [0, duration] [m/s] (sampled at ``dt``)."""
+    t = np.arange(0.0, duration + dt, dt)
+    return float(leader_state(p, t)[:, 3].max(initial=0.0))
+
+
 def curvature_range(p: LeaderParams, duration: float, dt: float = 1e-2) -> tuple[float, float]:
     """Smallest and largest signed curvature omega0/v0 of the path [1/m] over the run.
 

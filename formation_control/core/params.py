@@ -23,13 +23,18 @@ from typing import Any
 
 import numpy as np
 
-from formation_control.core import config, design
+from formation_control.core import config, design, sampled
 from formation_control.core import graph as graph_mod
 from formation_control.core.config import ConfigError
 from formation_control.core.dynamic import DynamicGains
 from formation_control.core.estimator import CONSENSUS, ESTIMATORS, EstimatorGains
 from formation_control.core.kinematic import CONTROLLERS, KinematicGains
-from formation_control.core.leader import TRAJECTORIES, LeaderParams, acceleration_bounds
+from formation_control.core.leader import (
+    TRAJECTORIES,
+    LeaderParams,
+    acceleration_bounds,
+    peak_speed,
+)
 from formation_control.core.model import DisturbanceParams, RobotParams, Sinusoid
 from formation_control.core.observer import OBSERVERS, ObserverGains
 
@@ -397,6 +402,11 @@ def _validate_gains(s: Scenario) -> None:
         bounds=acceleration_bounds(s.leader, s.scenario.duration))
     if refusal is not None:
         raise ConfigError(refusal.key, refusal.reason)
+    kinematic = sampled.check_kinematic(s.gains.kinematic, s.scenario.control_period,
+                                        s.variant.controller, peak_speed(s.leader,
+                                                                         s.scenario.duration))
+    if kinematic is not None:
+        raise ConfigError(*kinematic)
 
 
 def load_scenario(path: str | Path) -> Scenario:
