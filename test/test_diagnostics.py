@@ -263,7 +263,9 @@ def test_gains_are_set_while_running_and_bad_values_refused() -> None:
         for name, value, text in [
                 ('gains.observer.c1', -1.0, 'gains.observer.c1: must be positive'),
                 ('gains.estimator.kb1', 0.01, 'gains.estimator.kb1: must be >= sup|dv0/dt|'),
-                ('gains.kinematic.k2', 'fast', 'gains.kinematic.k2: expected a number'),
+                # statically typed: rclpy refuses another type before the node's check
+                ('gains.kinematic.k2', 'fast', "Wrong parameter type, expected 'Type.DOUBLE'"),
+                ('gains.kinematic.k1', 1e9, 'gains.kinematic.k1: along-track tracking error'),
                 ('gains.dynamic.k4', math.nan, 'gains.dynamic.k4: must be finite'),
                 ('robot_id', 3, 'robot_id'),
         ]:

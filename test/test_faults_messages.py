@@ -428,9 +428,19 @@ def test_a_realtime_step_finished_after_its_deadline_is_an_overrun(
         now[0] = 100.03
         node.on_pose(good_messages(3)[0][1])
         assert node.overruns == 1
-        now[0] = 100.06                     # pose 4 arrives 2 periods late, computed fast
+        # pose 4 arrives 2 periods late (the plant fell behind wall time), computed fast:
+        # the follower met its deadline
+        now[0] = 100.06
         lateness = [0.001]
         node.on_pose(good_messages(4)[0][1])
+        assert node.overruns == 1
+        for k in range(5, 100):             # a plant 3 periods late from now on, on time
+            now[0] = 100.03 + 0.01 * k
+            node.on_pose(good_messages(k)[0][1])
+        assert node.overruns == 1 and node.step_index == 99
+        lateness = [0.011]                  # then one step too slow again
+        now[0] = 101.03
+        node.on_pose(good_messages(100)[0][1])
         assert node.overruns == 2
         values = {kv.key: kv.value for kv in node.health.build().values}
         assert values['overruns'] == '2'

@@ -1,16 +1,15 @@
 """Scenario parameters: dataclasses loaded from YAML and validated.
 
-``load_scenario`` refuses a bad scenario with one ``ConfigError`` that names the key and
-the reason: unknown or missing keys, wrong types, non-finite or non-positive values, a
-graph that is not connected or symmetric, no follower linked to the leader, H not
-positive definite (Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not
-stable when sampled, k_b below the leader's acceleration bound (Theorem 1), a sampled
-consensus that is unstable (with the values that would be stable), a leader-frame slot
-that the leader's turns would make reverse.
+``load_scenario`` refuses a bad scenario with one ``ConfigError`` that names the key and the
+reason: unknown or missing keys, wrong types, non-finite or non-positive values, a graph that
+is not connected or symmetric, no follower linked to the leader, H not positive definite
+(Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not stable when sampled, k_b
+below the leader's acceleration bound (Theorem 1), a sampled consensus that is unstable
+(with the values that would be stable), kinematic gains unstable when sampled
+(``core/sampled.py``), a leader-frame slot that the leader's turns would make reverse.
 
-The ``gains`` section, and each of its groups, may be left out: a missing group is
-designed for the scenario's period, robot and leader (``core/design.py``); a group that
-is given is taken as it is and checked.
+The ``gains`` section, and each of its groups, may be left out: a missing group is designed
+for the scenario's period, robot and leader (``core/design.py``); a given one is checked.
 """
 
 from __future__ import annotations
@@ -29,12 +28,7 @@ from formation_control.core.config import ConfigError
 from formation_control.core.dynamic import DynamicGains
 from formation_control.core.estimator import CONSENSUS, ESTIMATORS, EstimatorGains
 from formation_control.core.kinematic import CONTROLLERS, KinematicGains
-from formation_control.core.leader import (
-    TRAJECTORIES,
-    LeaderParams,
-    acceleration_bounds,
-    peak_speed,
-)
+from formation_control.core.leader import TRAJECTORIES, LeaderParams, acceleration_bounds
 from formation_control.core.model import DisturbanceParams, RobotParams, Sinusoid
 from formation_control.core.observer import OBSERVERS, ObserverGains
 
@@ -400,13 +394,11 @@ def _validate_gains(s: Scenario) -> None:
         normalised=s.variant.consensus == 'normalised',
         switching=s.variant.estimator == 'proposed',
         bounds=acceleration_bounds(s.leader, s.scenario.duration))
+    refusal = refusal or sampled.check_kinematic(
+        s.gains.kinematic, s.scenario.control_period, s.variant.controller, s.leader,
+        s.scenario.duration)
     if refusal is not None:
         raise ConfigError(refusal.key, refusal.reason)
-    kinematic = sampled.check_kinematic(s.gains.kinematic, s.scenario.control_period,
-                                        s.variant.controller, peak_speed(s.leader,
-                                                                         s.scenario.duration))
-    if kinematic is not None:
-        raise ConfigError(*kinematic)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -30,7 +30,9 @@ import math
 
 import numpy as np
 
+from formation_control.core.design import Refusal
 from formation_control.core.kinematic import KinematicGains
+from formation_control.core.leader import LeaderParams, peak_speed
 
 #: Fractions of the leader's peak speed at which the lateral channel is checked.
 SPEED_FRACTIONS = (0.05, 0.1, 0.25, 0.5, 0.75, 1.0)
@@ -64,27 +66,29 @@ def radius(matrix: np.ndarray) -> float:
 
 
 def check_kinematic(gains: KinematicGains, period: float, controller: str,
-                    peak_speed: float) -> tuple[str, str] | None:
-    """Return (key, reason) if the kinematic gains are unstable when sampled, else None.
+                    leader: LeaderParams, duration: float) -> Refusal | None:
+    """Refuse kinematic gains that are unstable when sampled (None: stable).
 
-    ``peak_speed``: the leader's largest speed over the run [m/s].
+    The lateral channel is checked at the leader's speeds over [0, ``duration``].
     """
     limit = along_track_limit(gains, period, controller)
     if not gains.k1 < limit:
         law = 'A / (B T)' if controller == 'shunting' else '2 / T'
-        return ('gains.kinematic.k1',
-                f'along-track tracking error unstable when sampled at control_period {period} '
-                f's ({controller} controller: k1 must be below {law} = {limit:.4g}, got '
-                f'{gains.k1}); lower k1 or the control period')
-    if peak_speed <= 0 or not math.isfinite(peak_speed):
+        return Refusal('gains.kinematic.k1',
+                       f'along-track tracking error unstable when sampled at control_period '
+                       f'{period} s ({controller} controller: k1 must be below {law} = '
+                       f'{limit:.4g}, got {gains.k1}); lower k1 or the control period')
+    peak = peak_speed(leader, duration)
+    if peak <= 0 or not math.isfinite(peak):
         return None
     for fraction in SPEED_FRACTIONS:
-        speed = fraction * peak_speed
+        speed = fraction * peak
         rho = radius(lateral_matrix(gains, period, speed))
         if rho >= 1.0:
-            return ('gains.kinematic.k3',
-                    f'lateral-heading tracking error unstable when sampled at control_period '
-                    f'{period} s at leader speed {speed:.3g} m/s (spectral radius {rho:.4g} >= '
-                    f'1 with k2 = {gains.k2}, k3 = {gains.k3}); lower k2 and k3 (T v0 k3 well '
-                    'below 2) or the control period')
+            return Refusal(
+                'gains.kinematic.k3',
+                f'lateral-heading tracking error unstable when sampled at control_period '
+                f'{period} s at leader speed {speed:.3g} m/s (spectral radius {rho:.4g} >= 1 '
+                f'with k2 = {gains.k2}, k3 = {gains.k3}); lower k2 and k3 (T v0 k3 well below '
+                '2) or the control period')
     return None

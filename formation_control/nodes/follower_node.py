@@ -13,7 +13,8 @@ to the core :class:`~formation_control.core.follower.Follower`, its outputs are 
 and published. What is left here is wall-clock time: in lockstep, a neighbour (or the
 leader) silent for ``neighbour_timeout`` wall seconds is given up on (left out of the
 consensus until it is heard again); in realtime, each pose is stepped at once and a step
-that ends after the plant's next tick counts as an overrun.
+that ends more than a control period after its pose arrived (after the plant's next tick)
+counts as an overrun: a deadline the follower missed, not a plant running late.
 
 With a fault file (parameter ``faults``, :mod:`formation_control.core.faults`) the inputs
 go through the fault model first. The gains (``gains.<section>.<name>``) can be set while
@@ -79,6 +80,16 @@ CRASH_AT_STEP = ParamSpec('crash_at_step', -1, 'test hook: raise an exception at
                           'as a crash would (-1: never)', config.integer, read_only=True)
 RELIABILITY = parameters.estimate_reliability('QoS of the leader_estimate topics: '
                                               'reliable | best_effort')
+ROBOT_ID = ParamSpec('robot_id', 0, 'id of this follower in the scenario (default: from the '
+                     'namespace .../robot_<id>)', config.integer, read_only=True)
+NEIGHBOUR_IDS = ParamSpec('neighbour_ids', [0], 'graph neighbours whose leader estimates this '
+                          'follower subscribes to (default: the scenario\'s)', config.int_list,
+                          read_only=True)
+LEADER_LINK = ParamSpec('leader_link', 0.0, 'weight a_i0 of the link to the leader (default: '
+                        'the scenario\'s)', config.number, read_only=True)
+#: Every parameter of the follower but the gains (``--help``).
+PARAMETERS = (parameters.SCENARIO, parameters.MODE, ROBOT_ID, NEIGHBOUR_IDS, LEADER_LINK,
+              *TUNABLE.values(), FAULTS, RELIABILITY, CRASH_AT_STEP)
 
 
 def warm_up(scn: Scenario, robot_id: int) -> None:
@@ -126,7 +137,6 @@ class FollowerNode(FormationNode):
         self._pose_arrived = time.monotonic()
         self.step_gaps = 0
         self.overruns = 0
-        self._schedule: float | None = None  # realtime: wall time of step 0, estimated
         self._step_ms_max = 0.0
         self._step_ms_sum = 0.0
         self._steps_done = 0
@@ -173,10 +183,8 @@ class FollowerNode(FormationNode):
         values; overrides build a modified scenario that is validated again (ConfigError).
         """
         namespace_id = robot_id_of_namespace(self.get_namespace())
-        robot_id = self.declare(ParamSpec(
-            'robot_id', namespace_id if namespace_id is not None else 0,
-            'id of this follower in the scenario (default: from the namespace /robot_<id>)',
-            config.integer, read_only=True))
+        robot_id = self.declare(ROBOT_ID._replace(
+            default=namespace_id if namespace_id is not None else 0))
         if robot_id == 0:
             raise ConfigError('robot_id', 'required parameter missing: the follower id '
                               f'(one of {scn.robot_ids}); -p robot_id:=N or namespace /robot_N')
@@ -189,10 +197,7 @@ class FollowerNode(FormationNode):
                 f'running outside the robot namespace: start with -r __ns:='
                 f'{follower_namespace(robot_id)} so that the plant finds this follower')
         graph_neighbours = scn.neighbours_of(robot_id)
-        neighbour_ids = self.declare(ParamSpec(
-            'neighbour_ids', list(graph_neighbours),
-            'graph neighbours whose leader estimates this follower subscribes to',
-            config.int_list, read_only=True))
+        neighbour_ids = self.declare(NEIGHBOUR_IDS._replace(default=list(graph_neighbours)))
         for j in neighbour_ids:
             if j not in graph_neighbours:
                 raise ConfigError('neighbour_ids', f'robot {j} is not a graph neighbour of '
@@ -203,10 +208,9 @@ class FollowerNode(FormationNode):
         defaults = {'leader_link': float(spec.leader_link), **gain_values(scn)}
         changes = {}
         for key, default in defaults.items():
-            what = ('weight a_i0 of the link to the leader' if key == 'leader_link' else
-                    f'{key.split(".")[1]} gain {key.split(".")[2]} (may be set while running)')
-            value = self.declare(ParamSpec(key, default, what, config.number,
-                                           read_only=key == 'leader_link'))
+            spec = (LEADER_LINK._replace(default=default) if key == 'leader_link'
+                    else parameters.gain_spec(key, default))
+            value = self.declare(spec)
             if value != default:
                 changes[key] = value
         if changes:
@@ -304,12 +308,10 @@ class FollowerNode(FormationNode):
     # -- realtime -----------------------------------------------------------------------------
     def _realtime_step(self, k: int, pose: np.ndarray) -> None:
         arrived = time.monotonic()
-        offset = arrived - k * self.period
-        self._schedule = offset if self._schedule is None else min(self._schedule, offset)
         if k > self.step_index + 1 and self.step_index >= 0:
             self.step_gaps += k - self.step_index - 1   # poses lost: the core predicts
         self._step(k, self.inbox.realtime_inputs(k, pose))
-        if time.monotonic() > self._schedule + (k + 1) * self.period:
+        if time.monotonic() - arrived > self.period:
             self.overruns += 1         # finished after the plant's next tick: too late
 
     # -- outputs ------------------------------------------------------------------------------
@@ -434,7 +436,8 @@ class FollowerNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the follower node; return its exit status."""
-    return runtime.run_node(FollowerNode, args, FOLLOWER_NODE)
+    return runtime.run_node(FollowerNode, args, FOLLOWER_NODE, usage=lambda: parameters.usage(
+        'follower_node', FOLLOWER_NODE, __doc__, PARAMETERS, parameters.gains_usage()))
 
 
 if __name__ == '__main__':

@@ -5,10 +5,12 @@ quaternion, twist linear.x = v, angular.z = omega) of ``core.leader.leader_state
 ``t = k * control_period``, the same value ``core.engine.leader_message`` feeds the
 engine. Driven by a /clock subscription (not a timer), in both modes.
 
-Fault injection: with ``silent_from`` <= t < ``silent_until`` (sim seconds; both may be
-set while running) it publishes nothing, as a leader whose radio went down would; the
-linked followers then drive on their prediction of the leader and report it. Health on
-/diagnostics (1 Hz wall): WARN while silent.
+Fault injection: with ``silent_from`` <= t < ``silent_until`` (sim seconds) it publishes
+nothing, as a leader whose radio went down would; the linked followers then drive on their
+prediction of the leader and report it. A negative end is open: ``silent_from`` < 0 is
+silent from the start, ``silent_until`` < 0 for ever; both negative (the default): never.
+Each end may be set alone while running (``ros2 param set /leader silent_from 5.0``).
+Health on /diagnostics (1 Hz wall): WARN while silent.
 """
 
 from __future__ import annotations
@@ -40,22 +42,28 @@ from formation_control.ros.parameters import ParamSpec
 NEVER = -1.0
 
 SILENT_FROM = ParamSpec('silent_from', NEVER, 'fault injection: sim second from which the '
-                        'leader publishes nothing (-1: never)', config.number)
+                        'leader publishes nothing (< 0: from the start; both < 0: never; '
+                        'may be set while running)', config.number)
 SILENT_UNTIL = ParamSpec('silent_until', NEVER, 'fault injection: sim second from which it '
-                         'publishes again', config.number)
+                         'publishes again (< 0: never again; may be set while running)',
+                         config.number)
 SETTABLE = {spec.name: spec for spec in (SILENT_FROM, SILENT_UNTIL)}
+#: Every parameter of the leader (``--help``).
+PARAMETERS = (parameters.SCENARIO, parameters.MODE, SILENT_FROM, SILENT_UNTIL)
 
 
 def silence_window(silent_from: float, silent_until: float) -> tuple[float, float] | None:
-    """Check a silence window [s]; return it, or None when disabled (both negative)."""
+    """Return the silence window [start, end) in sim seconds, or None when there is none.
+
+    A negative end is open (start 0, end infinity); both negative: no silence. Two given
+    ends must be in order (ConfigError naming ``silent_until`` otherwise).
+    """
     if silent_from < 0 and silent_until < 0:
         return None
-    if silent_from < 0 or not math.isfinite(silent_from):
-        raise ConfigError('silent_from', f'must be >= 0 (or both -1: never), got {silent_from}')
-    if not silent_until > silent_from:
-        raise ConfigError('silent_until', f'must be after silent_from ({silent_from}), '
-                          f'got {silent_until}')
-    return silent_from, silent_until
+    if silent_from >= 0 and silent_until >= 0 and not silent_until > silent_from:
+        raise ConfigError('silent_until', f'must be after silent_from ({silent_from}) or '
+                          f'negative (never again), got {silent_until}')
+    return (max(silent_from, 0.0), silent_until if silent_until >= 0 else math.inf)
 
 
 class LeaderNode(FormationNode):
@@ -71,7 +79,8 @@ class LeaderNode(FormationNode):
         self.params = scn.leader
         self.period = scn.scenario.control_period
         self.period_ns = period_ns(self.period)
-        self.silence = silence_window(self.declare(SILENT_FROM), self.declare(SILENT_UNTIL))
+        self.window = (self.declare(SILENT_FROM), self.declare(SILENT_UNTIL))
+        self.silence = silence_window(*self.window)
         self.last_step = -1
         self.published = 0
         self.withheld = 0
@@ -83,8 +92,7 @@ class LeaderNode(FormationNode):
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         if self.silence is not None:
-            self.get_logger().warn(f'fault injection: silent from {self.silence[0]} s to '
-                                   f'{self.silence[1]} s (sim time)')
+            self.get_logger().warn(f'fault injection: silent {self._describe_window()}')
 
     def silent_at(self, t: float) -> bool:
         """Whether the leader withholds its state at sim time ``t``."""
@@ -108,19 +116,28 @@ class LeaderNode(FormationNode):
         self.published += 1
 
     # -- parameters ---------------------------------------------------------------------------
-    def _window_after(self, params: list[Parameter]) -> tuple[float, float] | None:
-        """Return the silence window once ``params`` are set (ConfigError if it is not one)."""
+    def _window_after(self, params: list[Parameter]) -> tuple[float, float]:
+        """Return (silent_from, silent_until) once ``params`` are set (ConfigError if bad)."""
         changes = parameters.check_changes(SETTABLE, params)
-        current = self.silence or (NEVER, NEVER)
-        return silence_window(changes.get('silent_from', current[0]),
-                              changes.get('silent_until', current[1]))
+        window = (changes.get('silent_from', self.window[0]),
+                  changes.get('silent_until', self.window[1]))
+        silence_window(*window)
+        return window
 
     def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
         return parameters.verdict(lambda: self._window_after(params))
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
         if any(p.name in SETTABLE for p in params):
-            self.silence = self._window_after(params)
+            self.window = self._window_after(params)
+            self.silence = silence_window(*self.window)
+            self.get_logger().info(f'silence window now {self._describe_window()}')
+
+    def _describe_window(self) -> str:
+        if self.silence is None:
+            return 'none'
+        end = 'for ever' if math.isinf(self.silence[1]) else f'until {self.silence[1]} s'
+        return f'from {self.silence[0]} s {end} (sim time)'
 
     def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
         silent = self.last_step >= 0 and self.silent_at(self.last_step * self.period)
@@ -135,7 +152,8 @@ class LeaderNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the leader node; return its exit status."""
-    return runtime.run_node(LeaderNode, args, LEADER_NODE)
+    return runtime.run_node(LeaderNode, args, LEADER_NODE, usage=lambda: parameters.usage(
+        'leader_node', LEADER_NODE, __doc__, PARAMETERS))
 
 
 if __name__ == '__main__':

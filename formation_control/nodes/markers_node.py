@@ -28,6 +28,8 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -36,7 +38,7 @@ from formation_control.core.angles import yaw_to_quaternion
 from formation_control.core.config import ConfigError, parse_yaml
 from formation_control.core.inputs import all_finite
 from formation_control.core.params import Scenario, scenario_from_dict
-from formation_control.ros import codec, runtime
+from formation_control.ros import codec, parameters, runtime
 from formation_control.ros.names import (
     FRAME_ID,
     LEADER_TOPIC,
@@ -53,7 +55,10 @@ from formation_control.ros.qos import latest_qos, scenario_qos
 #: Default publishing rate [Hz of sim time].
 PUBLISH_RATE_HZ = 10.0
 PUBLISH_RATE = ParamSpec('publish_rate', PUBLISH_RATE_HZ, 'markers per second of sim time '
-                         '(message stamps)', config.positive)
+                         '(message stamps; may be set while running)', config.positive)
+#: Every parameter of the markers node (``--help``).
+PARAMETERS = (PUBLISH_RATE,)
+SETTABLE = {PUBLISH_RATE.name: PUBLISH_RATE}
 #: A stamp this much older than the last drawn one means time went back (new run) [ns].
 TIME_JUMP_NS = NS_PER_S
 
@@ -85,6 +90,11 @@ Pose2D = Sequence[float]     # x, y, theta (more values are ignored)
 def parameters_of_markers(publish_rate: float = PUBLISH_RATE_HZ) -> dict[str, Any]:
     """Return the markers node's parameters as a params-file section (``ros__parameters``)."""
     return {'use_sim_time': True, 'publish_rate': float(publish_rate)}
+
+
+def rate_period_ns(rate: float) -> int:
+    """Sim nanoseconds between two drawings at ``rate`` [Hz]."""
+    return max(1, round(NS_PER_S / rate))
 
 
 def _colour(rgba: tuple[float, float, float, float]) -> ColorRGBA:
@@ -200,7 +210,7 @@ class MarkersNode(FormationNode):
         super().__init__(MARKERS_NODE, **kwargs)
         self.default_use_sim_time(True)
         rate = self.declare(PUBLISH_RATE)
-        self.period_ns = max(1, round(NS_PER_S / rate))
+        self.period_ns = rate_period_ns(rate)
         self.scn: Scenario | None = None
         self._scenario_text: str | None = None
         self.leader: Pose2D | None = None
@@ -212,8 +222,24 @@ class MarkersNode(FormationNode):
         self.create_subscription(String, SCENARIO_TOPIC, self._on_scenario, scenario_qos())
         self.create_subscription(Odometry, LEADER_TOPIC, self._on_leader, latest_qos(),
                                  raw=True)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         self.get_logger().info(f'drawing the formation on {MARKERS_TOPIC} at {rate:g} Hz of '
                                f'sim time once {SCENARIO_TOPIC} arrives')
+
+    def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        return parameters.verdict(lambda: parameters.check_changes(SETTABLE, params))
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        """Post-set: the new rate from the next drawing on (its multiples of 1 / rate)."""
+        rate = parameters.check_changes(SETTABLE, params).get(PUBLISH_RATE.name)
+        if rate is not None:
+            self.period_ns = rate_period_ns(rate)
+            if self.next_publish_ns:
+                # the next multiple of the new period after the last drawing
+                last = self.next_publish_ns - 1
+                self.next_publish_ns = (last // self.period_ns + 1) * self.period_ns
+            self.get_logger().info(f'publish_rate set to {rate:g} Hz of sim time')
 
     def _on_scenario(self, msg: String) -> None:
         if msg.data == self._scenario_text:
@@ -268,7 +294,8 @@ class MarkersNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the markers node; return its exit status."""
-    return runtime.run_node(MarkersNode, args, MARKERS_NODE)
+    return runtime.run_node(MarkersNode, args, MARKERS_NODE, usage=lambda: parameters.usage(
+        'markers_node', MARKERS_NODE, __doc__, PARAMETERS))
 
 
 if __name__ == '__main__':

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -67,17 +68,23 @@ from formation_control.ros.qos import scenario_qos
 CHECK_PERIOD_S = 0.02
 
 DURATION = ParamSpec('duration', 0.0, 'simulated time to run [s]; 0: the scenario\'s duration',
-                     config.non_negative)
+                     config.non_negative, read_only=True)
 WAIT_FOR_RECORDER = ParamSpec('wait_for_recorder', False, 'wait for the recorder\'s '
-                              'subscriptions before step 0', config.boolean)
+                              'subscriptions before step 0', config.boolean, read_only=True)
 WAIT_FOR_CLOCK_SUBSCRIBERS = ParamSpec(
     'wait_for_clock_subscribers', [''], 'more nodes (fully qualified names: a monitor, a '
-    'test probe) whose /clock subscription is waited for before step 0', config.string_list)
+    'test probe) whose /clock subscription is waited for before step 0', config.string_list,
+    read_only=True)
 GRAPH_TIMEOUT = ParamSpec('graph_timeout', 60.0, 'wall seconds to wait for the ROS graph '
-                          'before step 0', config.positive)
+                          'before step 0 (may be set while waiting)', config.positive)
 FOLLOWER_TIMEOUT = ParamSpec('follower_timeout', 2.0, 'lockstep: wall seconds after which a '
                              'silent follower is no longer waited for (its last effort is '
-                             'held)', config.positive)
+                             'held; may be set while running)', config.positive)
+#: Parameters that may be set while the plant runs (attributes of the node of that name).
+SETTABLE = {spec.name: spec for spec in (GRAPH_TIMEOUT, FOLLOWER_TIMEOUT)}
+#: Every parameter of the plant (``--help``).
+PARAMETERS = (parameters.SCENARIO, parameters.MODE, DURATION, WAIT_FOR_RECORDER,
+              WAIT_FOR_CLOCK_SUBSCRIBERS, GRAPH_TIMEOUT, FOLLOWER_TIMEOUT)
 
 
 class PlantNode(FormationNode):
@@ -135,7 +142,8 @@ class PlantNode(FormationNode):
         self._disturbance_pubs = [self.stream_publisher(Vector3Stamped,
                                                         robot_topic(i, 'disturbance'))
                                   for i in self.ids]
-        self.health = health.Health(self, 'plant', self._status)
+        self.health = health.Health(self, 'plant', self._status,
+                                    sim_time=lambda: max(self.k, 0) * self.period)
         self._effort_topics = [robot_topic(rid, 'wheel_effort') for rid in self.ids]
         for index, topic in enumerate(self._effort_topics):
             self.health.watch(topic)
@@ -144,10 +152,19 @@ class PlantNode(FormationNode):
         # latched: a recorder or a late `ros2 topic echo` still gets the scenario
         self._scenario_pub.publish(String(data=scenario_to_yaml(scn.to_dict())))
         self._check_timer = self.steady_timer(CHECK_PERIOD_S, self._check)
+        self.add_on_set_parameters_callback(
+            lambda params: parameters.verdict(lambda: parameters.check_changes(SETTABLE,
+                                                                               params)))
+        self.add_post_set_parameters_callback(self._apply_parameters)
         shown = self.ids if n <= 10 else '[' + ', '.join(map(str, self.ids[:10])) + ', ...]'
         self.get_logger().info(
             f'{self.mode} plant for {n} followers {shown}, {self.steps} steps of '
             f'{self.period} s; waiting for the graph')
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        """Post-set: the new timeouts from the next check on."""
+        for name, value in parameters.check_changes(SETTABLE, params).items():
+            setattr(self, name, value)
 
     # -- graph -----------------------------------------------------------------------------
     def expected_endpoints(self) -> list[tuple[str, str, str]]:
@@ -375,7 +392,8 @@ class PlantNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the plant node; return its exit status."""
-    return runtime.run_node(PlantNode, args, PLANT_NODE)
+    return runtime.run_node(PlantNode, args, PLANT_NODE, usage=lambda: parameters.usage(
+        'plant_node', PLANT_NODE, __doc__, PARAMETERS))
 
 
 if __name__ == '__main__':

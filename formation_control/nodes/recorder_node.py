@@ -17,14 +17,19 @@ from typing import Any
 from formation_control.bag import BagWriter
 from formation_control.core import config
 from formation_control.core.config import ConfigError
-from formation_control.ros import health, runtime
+from formation_control.ros import health, parameters, runtime
 from formation_control.ros.names import RECORDER_NODE, STORAGES, run_topics
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec, choice_of
 from formation_control.ros.recorder import TopicRecorder
 
-BAG = ParamSpec('bag', '', 'directory of the new bag (required)', config.string)
-STORAGE = ParamSpec('storage', 'mcap', 'mcap | sqlite3', choice_of(STORAGES))
+BAG = ParamSpec('bag', '', 'directory of the new bag (required)', config.string,
+                read_only=True)
+STORAGE = ParamSpec('storage', 'mcap', 'mcap | sqlite3', choice_of(STORAGES), read_only=True)
+TOPICS = ParamSpec('topics', ['/clock'], 'topics to record (default: every topic of the run)',
+                   config.string_list, read_only=True)
+#: Every parameter of the recorder (``--help``).
+PARAMETERS = (parameters.SCENARIO, BAG, STORAGE, TOPICS)
 
 
 class RecorderNode(FormationNode):
@@ -41,9 +46,7 @@ class RecorderNode(FormationNode):
         if not path:
             raise ConfigError('bag', 'required parameter missing: the bag directory to create')
         storage = self.declare(STORAGE)
-        topics = self.declare(ParamSpec('topics', list(run_topics(scn)), 'topics to record '
-                                        '(default: every topic of the run)',
-                                        config.string_list))
+        topics = self.declare(TOPICS._replace(default=list(run_topics(scn))))
         if not topics:
             raise ConfigError('topics', 'no topic to record')
         self.path = path
@@ -80,7 +83,8 @@ class RecorderNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the recorder node; return its exit status."""
-    return runtime.run_node(RecorderNode, args, RECORDER_NODE)
+    return runtime.run_node(RecorderNode, args, RECORDER_NODE, usage=lambda: parameters.usage(
+        'recorder_node', RECORDER_NODE, __doc__, PARAMETERS))
 
 
 if __name__ == '__main__':

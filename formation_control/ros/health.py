@@ -14,7 +14,8 @@ Status name ``formation_control: <fully qualified node name>``, hardware id the 
 - ``received:<topic>`` messages received on it in total;
 - ``dropped:<cause>`` messages dropped, per cause
   (:data:`formation_control.core.inputs.DROP_CAUSES`);
-- ``sim_time_s`` the node's ROS time (sim time with ``use_sim_time``).
+- ``sim_time_s`` the node's sim time: its ROS time with ``use_sim_time``, the plant's own
+  step times the period (it publishes /clock; its ROS clock is the wall clock).
 
 Levels: OK; WARN when the node is degraded (a follower cut off from the leader or hearing
 a neighbour no more, a silent leader, a plant no longer waiting for a follower); ERROR when
@@ -98,6 +99,8 @@ class Health:
     hardware_id: str
     status: StatusCallback | None = None
     period_s: float = PERIOD_S
+    #: The node's sim time [s] (default: its ROS clock, sim time with ``use_sim_time``).
+    sim_time: Callable[[], float] | None = None
     drops: dict[str, int] = field(default_factory=lambda: dict.fromkeys(DROP_CAUSES, 0))
     _inputs: dict[str, _Input] = field(default_factory=dict)
     _loggers: dict[str, RcutilsLogger] = field(default_factory=dict)
@@ -148,8 +151,9 @@ class Health:
         """Return the common keys: rates and totals per input, drops per cause, sim time."""
         now = time.monotonic()
         span = max(now - self._last_publish, 1e-9)
-        out: list[tuple[str, Any]] = [
-            ('sim_time_s', self.node.get_clock().now().nanoseconds * 1e-9)]
+        sim_time = (self.sim_time() if self.sim_time is not None
+                    else self.node.get_clock().now().nanoseconds * 1e-9)
+        out: list[tuple[str, Any]] = [('sim_time_s', sim_time)]
         for topic, entry in sorted(self._inputs.items()):
             out.append((f'rate_hz:{topic}', (entry.count - entry.last_count) / span))
             out.append((f'received:{topic}', entry.count))

@@ -32,12 +32,23 @@ class FormationNode(Node):
     """
 
     drains_input = False
+    #: Every node constructed in this process, also one whose constructor then raised
+    #: (:func:`~.runtime.run_nodes` destroys those, after reporting their ConfigError).
+    created: list[FormationNode] = []
 
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         """Create the node (``kwargs`` go to ``rclpy.node.Node``)."""
         super().__init__(node_name, **kwargs)
+        FormationNode.created.append(self)
+        self.add_pre_set_parameters_callback(parameters.integers_as_doubles(self))
         self.exit_code: int | None = None
         self._flush_publishers: list[Publisher] = []
+
+    def destroy_node(self) -> None:
+        """Destroy the node (and forget it in :attr:`created`)."""
+        if self in FormationNode.created:
+            FormationNode.created.remove(self)
+        super().destroy_node()
 
     # -- parameters ---------------------------------------------------------------------------
     def declare(self, spec: ParamSpec) -> Any:

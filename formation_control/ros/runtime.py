@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -24,6 +25,7 @@ from rclpy.logging import get_logger
 from rclpy.signals import SignalHandlerOptions
 
 from formation_control.core.config import ConfigError, choice
+from formation_control.ros import parameters
 from formation_control.ros.names import EXECUTOR_ENV, EXECUTORS, EXIT_CONFIG, EXIT_OK
 from formation_control.ros.node import FormationNode
 
@@ -122,8 +124,15 @@ def run_nodes(build: Callable[[list[FormationNode]], None], args: list[str] | No
         return last if last is not None else EXIT_OK
     except ConfigError as exc:
         get_logger(logger_name).error(f'bad configuration: {exc}')
-        if not nodes and report_as is not None:
+        # the node whose constructor refused its configuration reports it itself: a
+        # stand-in of the same name would clash with it ("Publisher already registered")
+        refused = [n for n in FormationNode.created if n not in nodes]
+        if refused and not nodes:
+            report_config_error_of(refused[-1], str(exc))
+        elif not nodes and report_as is not None:
             report_config_error(report_as, str(exc))
+        for node in refused:
+            node.destroy_node()
         return EXIT_CONFIG
     except (KeyboardInterrupt, ExternalShutdownException):
         return EXIT_OK
@@ -137,10 +146,33 @@ def run_nodes(build: Callable[[list[FormationNode]], None], args: list[str] | No
 
 
 def run_node(factory: Callable[[], FormationNode], args: list[str] | None,
-             node_name: str) -> int:
-    """Jazzy-style main of one node: :func:`run_nodes` with that node alone."""
+             node_name: str, usage: Callable[[], str] | None = None) -> int:
+    """Jazzy-style main of one node: :func:`run_nodes` with that node alone.
+
+    With ``-h``/``--help`` before ``--ros-args`` it prints ``usage()`` and returns 0 without
+    starting ROS. ``args``: the command line with the program name (default ``sys.argv``).
+    """
+    argv = list(sys.argv if args is None else args)
+    if usage is not None and parameters.wants_help(argv[1:]):
+        sys.stdout.write(usage())
+        sys.stdout.flush()
+        return EXIT_OK
     return run_nodes(lambda nodes: nodes.append(factory()), args, node_name,
                      report_as=node_name)
+
+
+def report_config_error_of(node: FormationNode, message: str) -> None:
+    """Publish an ERROR on /diagnostics for ``node``, which refused its configuration.
+
+    Best effort, as :func:`report_config_error`.
+    """
+    from formation_control.ros import health
+
+    try:
+        hardware = node.get_namespace().strip('/') or node.get_name()
+        health.publish_config_error(node, hardware, message)
+    except Exception:  # noqa: BLE001 (reporting only)
+        pass
 
 
 def report_config_error(node_name: str, message: str) -> None:
