@@ -392,8 +392,11 @@ class PlantNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the plant node; return its exit status."""
-    return runtime.run_node(PlantNode, args, PLANT_NODE, usage=lambda: parameters.usage(
-        'plant_node', PLANT_NODE, __doc__, PARAMETERS))
+    if runtime.printed_usage(args, lambda: parameters.usage('plant_node', PLANT_NODE, __doc__,
+                                                            PARAMETERS)):
+        return 0
+    model.use_kernel('compiled')    # compiled (or loaded from cache) before the first step
+    return runtime.run_node(PlantNode, args, PLANT_NODE)
 
 
 if __name__ == '__main__':

@@ -152,13 +152,20 @@ def run_node(factory: Callable[[], FormationNode], args: list[str] | None,
     With ``-h``/``--help`` before ``--ros-args`` it prints ``usage()`` and returns 0 without
     starting ROS. ``args``: the command line with the program name (default ``sys.argv``).
     """
-    argv = list(sys.argv if args is None else args)
-    if usage is not None and parameters.wants_help(argv[1:]):
-        sys.stdout.write(usage())
-        sys.stdout.flush()
+    if usage is not None and printed_usage(args, usage):
         return EXIT_OK
     return run_nodes(lambda nodes: nodes.append(factory()), args, node_name,
                      report_as=node_name)
+
+
+def printed_usage(args: list[str] | None, usage: Callable[[], str]) -> bool:
+    """Print ``usage()`` if the command line (default ``sys.argv``) asks for it; return that."""
+    argv = list(sys.argv if args is None else args)
+    if not parameters.wants_help(argv[1:]):
+        return False
+    sys.stdout.write(usage())
+    sys.stdout.flush()
+    return True
 
 
 def report_config_error_of(node: FormationNode, message: str) -> None:
