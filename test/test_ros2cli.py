@@ -395,7 +395,6 @@ def help_runs(ros2cli: Ros2, tmp_path_factory: pytest.TempPathFactory) -> dict[s
 
 
 @pytest.mark.slow
-@issue12('node executables ignore --help (they start, or fail on a missing parameter)')
 @pytest.mark.parametrize('executable', NODE_EXECUTABLES)
 def test_node_help_lists_its_parameters(help_runs: dict[str, Exited], executable: str) -> None:
     run = help_runs[executable]
@@ -410,7 +409,6 @@ def test_node_help_lists_its_parameters(help_runs: dict[str, Exited], executable
     ('follower_node', ('-r', '__ns:=/robot_1', '-p', 'gains.kinematic.k1:=-1.0'),
      'gains.kinematic.k1'),
 ])
-@issue12('every configuration error also prints "Publisher already registered for node name"')
 def test_config_error_prints_one_line_naming_the_key(
         ros2cli: Ros2, tmp_path: Path, executable: str, args: tuple[str, ...], key: str) -> None:
     with ros2cli.cli(tmp_path, next_domain_id()) as cli:
@@ -440,7 +438,6 @@ def wait_started_or_exited(domain_id: int, proc: subprocess.Popen, endpoint: tup
 
 
 @pytest.mark.slow
-@issue12('gains.kinematic.k1 = 1e9 is accepted at start (breaks convergence: |v| 37.8 m/s)')
 def test_follower_refuses_a_k1_that_breaks_convergence_at_start(ros2cli: Ros2, tmp_path: Path
                                                                 ) -> None:
     domain_id = next_domain_id()
@@ -505,7 +502,6 @@ def idle(ros2cli: Ros2, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Id
 
 
 @pytest.mark.slow
-@issue12('`ros2 param set ... gains.kinematic.k1 3` silently retypes the parameter to integer')
 def test_integer_for_a_float_gain_is_converted_or_refused(idle: Idle) -> None:
     node, name = '/robot_1/follower', 'gains.kinematic.k1'
     result = set_parameter(idle.cli, node, name, '3')
@@ -520,7 +516,6 @@ def test_integer_for_a_float_gain_is_converted_or_refused(idle: Idle) -> None:
 
 
 @pytest.mark.slow
-@issue12('gains.kinematic.k1 = 1e9 is accepted at run time (the follower then outputs NaN)')
 def test_a_k1_that_breaks_convergence_is_refused_at_run_time(idle: Idle) -> None:
     node, name = '/robot_1/follower', 'gains.kinematic.k1'
     result = set_parameter(idle.cli, node, name, '1.0e+9')   # (YAML 1.1: 1e9 is a string)
@@ -530,7 +525,6 @@ def test_a_k1_that_breaks_convergence_is_refused_at_run_time(idle: Idle) -> None
 
 
 @pytest.mark.slow
-@issue12('silent_from/silent_until can only be set together; `ros2 param set` refuses each')
 def test_one_end_of_the_leader_silence_window_can_be_set(idle: Idle) -> None:
     # from the default (-1, -1: never), one end at a time, the start first
     first = set_parameter(idle.cli, '/leader', 'silent_from', '1000000.0')
@@ -562,7 +556,6 @@ GATE = 'ros2cli_test_gate'
 
 
 @pytest.mark.slow
-@issue12('/plant follower_timeout reports success at run time and does nothing')
 def test_plant_follower_timeout_is_effective_or_read_only(idle: Idle) -> None:
     from rclpy.qos import qos_profile_sensor_data
     from rosgraph_msgs.msg import Clock
@@ -879,7 +872,6 @@ def test_clock_is_published_volatile(team: Team) -> None:
 
 
 @pytest.mark.slow
-@issue12('the plant\'s diagnostics sim_time_s is the wall-clock epoch')
 def test_plant_diagnostics_report_its_sim_time(team: Team) -> None:
     result = team.cli.run(
         'topic', 'echo', '--once', '--no-lost-messages', '--timeout', '30', '--filter',
@@ -893,7 +885,6 @@ def test_plant_diagnostics_report_its_sim_time(team: Team) -> None:
 
 
 @pytest.mark.slow
-@issue12('/plant duration reports success at run time and does nothing')
 def test_plant_duration_is_effective_or_read_only(team: Team) -> None:
     duration = TEAM_DURATION_S - 1.0          # still beyond the tests: the run goes on
     result = set_parameter(team.cli, '/plant', 'duration', repr(duration))
@@ -907,7 +898,6 @@ def test_plant_duration_is_effective_or_read_only(team: Team) -> None:
 
 
 @pytest.mark.slow
-@issue12('/markers publish_rate reports success at run time and does nothing')
 def test_markers_publish_rate_is_effective_or_read_only(team: Team) -> None:
     from visualization_msgs.msg import MarkerArray
 
