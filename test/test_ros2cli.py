@@ -708,7 +708,6 @@ def test_topic_echo_once_returns_a_message(echoes: dict[str, Result], topic: str
 
 
 @pytest.mark.slow
-@issue12('cmd_vel is stamped in `world`, not in the robot\'s body frame (REP 105)')
 def test_cmd_vel_is_stamped_in_the_robot_body_frame(echoes: dict[str, Result]) -> None:
     message = echoed_message(echoes['/robot_2/cmd_vel'])
     if not isinstance(message, dict):

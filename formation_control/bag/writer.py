@@ -43,6 +43,7 @@ from formation_control.ros.names import (
     SCENARIO_TOPIC,
     STORAGES,
     STRING,
+    body_frame,
     period_ns,
     robot_frame,
     robot_topic,
@@ -284,7 +285,7 @@ def write_run(path: str | Path, run: RunArrays, storage: str = 'mcap') -> Path:
     robot_codecs = [codec.OdometryEncoder(robot_frame(i)) for i in ids]
     pose_codec = codec.PoseEncoder()
     effort_codec = codec.WheelEffortEncoder()
-    twist_codec = codec.TwistEncoder()
+    twist_codecs = [codec.TwistEncoder(body_frame(i)) for i in ids]
     vector_codec = codec.Vector3Encoder()
 
     with BagWriter(path, storage) as bag:
@@ -307,7 +308,7 @@ def write_run(path: str | Path, run: RunArrays, storage: str = 'mcap') -> Path:
              lambda t_ns, v, k, n: pose_codec.encode(t_ns, v[0], v[1],
                                                      *yaw_to_quaternion(v[2]))),
             ('wheel_effort', 'effort', lambda t_ns, v, k, n: effort_codec.encode(t_ns, v)),
-            ('cmd_vel', 'cmd', lambda t_ns, v, k, n: twist_codec.encode(t_ns, v)),
+            ('cmd_vel', 'cmd', lambda t_ns, v, k, n: twist_codecs[n].encode(t_ns, v)),
             ('state_estimate', 'state_estimate',
              lambda t_ns, v, k, n: robot_codecs[n].encode(t_ns, v)),
             ('disturbance_estimate', 'disturbance_estimate',

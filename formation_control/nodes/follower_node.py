@@ -45,6 +45,7 @@ from formation_control.ros.names import (
     FRAME_ID,
     LEADER_CHILD_FRAME,
     LEADER_TOPIC,
+    body_frame,
     estimate_topic,
     follower_namespace,
     period_ns,
@@ -147,7 +148,7 @@ class FollowerNode(FormationNode):
         self._effort_encoder = codec.WheelEffortEncoder()
         self._estimate_encoder = codec.OdometryEncoder(LEADER_CHILD_FRAME)
         self._state_encoder = codec.OdometryEncoder(robot_frame(rid))
-        self._twist_encoder = codec.TwistEncoder()
+        self._twist_encoder = codec.TwistEncoder(body_frame(rid))
         self._vector_encoder = codec.Vector3Encoder()
         qos = estimate_qos(reliability)
         self._effort_pub = self.stream_publisher(JointState, robot_topic(rid, 'wheel_effort'))

@@ -44,13 +44,28 @@ def robot_frame(robot_id: int) -> str:
     return f'robot_{int(robot_id)}'
 
 
+def body_frame(robot_id: int) -> str:
+    """Body frame of follower ``robot_id`` (REP 105): ``robot_<id>/base_link``.
+
+    ``header.frame_id`` of its body-frame command, ``cmd_vel`` (v along x, omega about z).
+    """
+    return f'{robot_frame(robot_id)}/base_link'
+
+
 # -- topics and their types -------------------------------------------------------------------
 
+#: The run's topics by their names in a fleet at the root namespace (bags, the engine, the
+#: README). A node creates each with :meth:`~formation_control.ros.node.FormationNode.topic`:
+#: relative to its namespace, so that a fleet pushed under a namespace keeps them in it, but
+#: for the :data:`GLOBAL_TOPICS`.
 CLOCK_TOPIC = '/clock'
 LEADER_TOPIC = '/leader/state'
 SCENARIO_TOPIC = '/formation/scenario'
 DIAGNOSTICS_TOPIC = '/diagnostics'
 MARKERS_TOPIC = '/formation/markers'
+#: Topics that stay global in a namespaced fleet: /clock (rclpy's time source subscribes it;
+#: a fleet of its own remaps it, ``-r /clock:=FLEET/clock``) and /diagnostics (aggregators).
+GLOBAL_TOPICS = (CLOCK_TOPIC, DIAGNOSTICS_TOPIC)
 
 CLOCK = 'rosgraph_msgs/msg/Clock'
 ODOMETRY = 'nav_msgs/msg/Odometry'
@@ -114,7 +129,7 @@ NODE_EXECUTABLES = ('leader_node', 'follower_node', 'plant_node', 'recorder_node
 #: Python module of a node executable (``python -m``).
 NODE_MODULE = 'formation_control.nodes.{}'
 
-_NAMESPACE_RE = re.compile(r'^/robot_(\d+)$')
+_NAMESPACE_RE = re.compile(r'^(?:/[^/]+)*/robot_(\d+)$')
 _FOLLOWER_RE = re.compile(r'^/robot_(\d+)/' + FOLLOWER_NODE + '$')
 
 
@@ -134,9 +149,31 @@ def follower_fqn(robot_id: int) -> str:
 
 
 def robot_id_of_namespace(namespace: str) -> int | None:
-    """Robot id of a namespace ``/robot_<id>``, else None."""
+    """Robot id of a namespace ``[FLEET]/robot_<id>``, else None."""
     match = _NAMESPACE_RE.match(namespace)
     return int(match.group(1)) if match else None
+
+
+def fleet_of(namespace: str, robot_namespace: bool = False) -> str:
+    """Fleet namespace of a node's namespace, without a trailing ``/`` (``''``: the root).
+
+    A fleet is one run's nodes under one namespace: the plant, leader, markers and recorder
+    in ``FLEET``, follower i in ``FLEET/robot_<i>`` (``robot_namespace``).
+    """
+    namespace = namespace.rstrip('/')
+    if robot_namespace and robot_id_of_namespace(namespace) is not None:
+        namespace = namespace.rsplit('/', 1)[0]
+    return namespace
+
+
+def normalise_namespace(namespace: str) -> str:
+    """``/NS`` of a fleet namespace option (``NS``, ``/NS/``, ``''`` -> ``''``); checked."""
+    parts = [p for p in namespace.strip().split('/') if p]
+    for part in parts:
+        if not re.fullmatch(r'[A-Za-z][A-Za-z0-9_]*', part) or '__' in part:
+            raise ValueError(f'not a valid ROS namespace: {namespace!r} (parts are letters, '
+                             'digits and single underscores, starting with a letter)')
+    return ''.join(f'/{p}' for p in parts)
 
 
 def robot_id_of_follower(node: str) -> int | None:

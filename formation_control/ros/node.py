@@ -18,7 +18,7 @@ from rclpy.timer import Timer
 
 from formation_control.core.params import Scenario
 from formation_control.ros import parameters
-from formation_control.ros.names import NS_PER_S
+from formation_control.ros.names import GLOBAL_TOPICS, NS_PER_S, fleet_of
 from formation_control.ros.parameters import ParamSpec
 from formation_control.ros.qos import STREAM_DEPTH, stream_qos
 
@@ -32,6 +32,8 @@ class FormationNode(Node):
     """
 
     drains_input = False
+    #: Whether the node runs in a robot's namespace ``FLEET/robot_<id>`` (a follower).
+    robot_namespace = False
     #: Every node constructed in this process, also one whose constructor then raised
     #: (:func:`~.runtime.run_nodes` destroys those, after reporting their ConfigError).
     created: list[FormationNode] = []
@@ -66,6 +68,33 @@ class FormationNode(Node):
         overrides = getattr(self, '_parameter_overrides', {})
         if 'use_sim_time' not in overrides:
             self.set_parameters([Parameter('use_sim_time', value=enabled)])
+
+    # -- names --------------------------------------------------------------------------------
+    @property
+    def fleet(self) -> str:
+        """The fleet namespace this node belongs to (``''``: the root); see ``names.fleet_of``."""
+        return fleet_of(self.get_namespace(), self.robot_namespace)
+
+    def topic(self, name: str) -> str:
+        """Return the name to create run topic ``name`` (as ``names`` has it) with.
+
+        Relative to the node's namespace (``leader/state``; a follower's own topics by their
+        suffix, ``pose``), so a fleet under a namespace keeps its topics in it; another
+        robot's topics seen from a follower's robot namespace: under its fleet. The
+        :data:`~.names.GLOBAL_TOPICS` as they are.
+        """
+        if name in GLOBAL_TOPICS:
+            return name
+        relative = name.lstrip('/')
+        namespace = self.get_namespace().rstrip('/')
+        if self.fleet == namespace:
+            return relative
+        own = namespace.rsplit('/', 1)[1] + '/'
+        return relative[len(own):] if relative.startswith(own) else self.fleet + name
+
+    def resolved(self, name: str) -> str:
+        """Return the fully qualified name of run topic ``name`` in this fleet (remaps applied)."""
+        return self.resolve_topic_name(self.topic(name))
 
     # -- entities -----------------------------------------------------------------------------
     def stream_publisher(self, msg_type: type, topic: str, qos: QoSProfile | None = None
