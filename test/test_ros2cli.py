@@ -454,7 +454,6 @@ def test_follower_refuses_a_k1_that_breaks_convergence_at_start(ros2cli: Ros2, t
     assert not started, f'the follower started with k1 = 1e9:\n{output}'
 
 
-@issue12('topic names are absolute inside namespaced nodes (a fleet cannot be namespaced)')
 def test_follower_in_a_fleet_namespace_keeps_its_topics_in_it(ros2cli: Ros2, tmp_path: Path
                                                               ) -> None:
     config = write_path_scenario(tmp_path / 'path3.yaml')

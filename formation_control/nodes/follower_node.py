@@ -1,10 +1,9 @@
 """Follower node: one robot's estimator, observer and controller (a core ``Follower``).
 
-Node ``follower`` in the robot's namespace ``/robot_<id>``. Inputs, only along the
-graph's edges: its own measured pose (/robot_<id>/pose), /leader/state if a_i0 > 0, and
-/robot_<j>/leader_estimate of each graph neighbour j. Outputs, all stamped ``t_k``:
-wheel_effort, leader_estimate (with its information age), cmd_vel, state_estimate,
-disturbance_estimate; and its health on /diagnostics (1 Hz wall).
+Node ``follower`` in the robot's namespace ``[FLEET]/robot_<id>``. Inputs, only along the
+graph's edges: its pose, leader/state if a_i0 > 0, robot_<j>/leader_estimate of each graph
+neighbour j (in its fleet). Outputs, stamped ``t_k``: wheel_effort, leader_estimate (with
+its information age), cmd_vel, state_estimate, disturbance_estimate; /diagnostics (1 Hz).
 
 The node only moves messages: each input is decoded and handed to the follower's inbox
 (:class:`~formation_control.core.inbox.Inbox`: validation, holding, which message step k
@@ -12,19 +11,18 @@ uses, staleness, information age; the engine uses the same rules), each step's i
 to the core :class:`~formation_control.core.follower.Follower`, its outputs are encoded
 and published. What is left here is wall-clock time: in lockstep, a neighbour (or the
 leader) silent for ``neighbour_timeout`` wall seconds is given up on (left out of the
-consensus until it is heard again); in realtime, each pose is stepped at once and a step
-that ends more than a control period after its pose arrived (after the plant's next tick)
-counts as an overrun: a deadline the follower missed, not a plant running late.
+consensus until it is heard again); in realtime, each pose is stepped at once, and a step
+that ends over a period after its pose arrived (a missed deadline) counts as an overrun.
 
 With a fault file (parameter ``faults``, :mod:`formation_control.core.faults`) the inputs
-go through the fault model first. The gains (``gains.<section>.<name>``) can be set while
-the node runs: a new value is checked by validating the scenario it makes (refused with the
-ConfigError's reason) and takes effect from the next step; the follower's state is kept.
+go through the fault model first. The gains (``gains.<section>.<name>``) may be set while it
+runs: checked by validating the scenario they make, used from the next step, state kept.
 """
 
 from __future__ import annotations
 
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -113,6 +111,8 @@ def _source_name(source: int) -> str:
 class FollowerNode(FormationNode):
     """One follower: hands its inputs to its inbox, steps its core ``Follower``."""
 
+    robot_namespace = True
+
     def __init__(self, **kwargs: Any) -> None:
         """Declare the parameters; create the subscriptions (graph edges) and topics."""
         super().__init__(FOLLOWER_NODE, **kwargs)
@@ -151,22 +151,22 @@ class FollowerNode(FormationNode):
         self._twist_encoder = codec.TwistEncoder(body_frame(rid))
         self._vector_encoder = codec.Vector3Encoder()
         qos = estimate_qos(reliability)
-        self._effort_pub = self.stream_publisher(JointState, robot_topic(rid, 'wheel_effort'))
-        self._estimate_pub = self.stream_publisher(Odometry, estimate_topic(rid), qos=qos)
-        self._cmd_pub = self.stream_publisher(TwistStamped, robot_topic(rid, 'cmd_vel'))
-        self._state_pub = self.stream_publisher(Odometry, robot_topic(rid, 'state_estimate'))
-        self._disturbance_pub = self.stream_publisher(
-            Vector3Stamped, robot_topic(rid, 'disturbance_estimate'))
+        own = partial(self.robot_topic, rid)
+        self._effort_pub = self.stream_publisher(JointState, own('wheel_effort'))
+        self._estimate_pub = self.stream_publisher(Odometry, own('leader_estimate'), qos=qos)
+        self._cmd_pub = self.stream_publisher(TwistStamped, own('cmd_vel'))
+        self._state_pub = self.stream_publisher(Odometry, own('state_estimate'))
+        self._disturbance_pub = self.stream_publisher(Vector3Stamped, own('disturbance_estimate'))
         self.pose_topic = robot_topic(rid, 'pose')
         self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
-        self.stream_subscription(PoseStamped, self.pose_topic, self.on_pose)
+        self.stream_subscription(PoseStamped, own('pose'), self.on_pose)
         if self.linked:
             self.health.watch(LEADER_TOPIC)
-            self.stream_subscription(Odometry, LEADER_TOPIC, self.on_leader)
+            self.stream_subscription(Odometry, self.topic(LEADER_TOPIC), self.on_leader)
         for j in self.neighbour_ids:
             self.health.watch(estimate_topic(j))
-            self.stream_subscription(Odometry, estimate_topic(j),
+            self.stream_subscription(Odometry, self.topic(estimate_topic(j)),
                                      lambda msg, j=j: self.on_neighbour(j, msg), qos=qos)
         if self.mode == 'lockstep':
             self.steady_timer(CHECK_PERIOD_S, self._check_silent)

@@ -85,10 +85,10 @@ class LeaderNode(FormationNode):
         self.published = 0
         self.withheld = 0
         self._encoder = codec.OdometryEncoder(LEADER_CHILD_FRAME)
-        self._pub = self.stream_publisher(Odometry, LEADER_TOPIC)
+        self._pub = self.stream_publisher(Odometry, self.topic(LEADER_TOPIC))
         self.health = health.Health(self, 'leader', self._status)
         self.health.watch(CLOCK_TOPIC)
-        self.stream_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock)
+        self.stream_subscription(ClockMsg, self.topic(CLOCK_TOPIC), self._on_clock)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         if self.silence is not None:

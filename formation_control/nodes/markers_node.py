@@ -46,7 +46,6 @@ from formation_control.ros.names import (
     MARKERS_TOPIC,
     NS_PER_S,
     SCENARIO_TOPIC,
-    robot_topic,
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
@@ -218,9 +217,10 @@ class MarkersNode(FormationNode):
         self.next_publish_ns = 0
         self.published = 0
         self._robot_subscriptions: list[Any] = []
-        self._pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
-        self.create_subscription(String, SCENARIO_TOPIC, self._on_scenario, scenario_qos())
-        self.create_subscription(Odometry, LEADER_TOPIC, self._on_leader, latest_qos(),
+        self._pub = self.create_publisher(MarkerArray, self.topic(MARKERS_TOPIC), 10)
+        self.create_subscription(String, self.topic(SCENARIO_TOPIC), self._on_scenario,
+                                 scenario_qos())
+        self.create_subscription(Odometry, self.topic(LEADER_TOPIC), self._on_leader, latest_qos(),
                                  raw=True)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -256,7 +256,7 @@ class MarkersNode(FormationNode):
         self.next_publish_ns = 0
         self._robot_subscriptions = [
             self.create_subscription(
-                Odometry, robot_topic(rid, 'ground_truth'),
+                Odometry, self.robot_topic(rid, 'ground_truth'),
                 lambda data, rid=rid: self._on_truth(rid, data), latest_qos(), raw=True)
             for rid in scn.robot_ids]
         self.get_logger().info(f'scenario {scn.scenario.name}: {len(scn.robot_ids)} followers')

@@ -132,22 +132,24 @@ class PlantNode(FormationNode):
         self._vector_encoder = codec.Vector3Encoder()
         # the core compiles its integrator on first use: before the graph, not in step 0
         self._integrate()
-        self._clock_pub = self.stream_publisher(ClockMsg, CLOCK_TOPIC)
-        self._scenario_pub = self.create_publisher(String, SCENARIO_TOPIC, scenario_qos())
+        self._clock_pub = self.stream_publisher(ClockMsg, self.topic(CLOCK_TOPIC))
+        self._scenario_pub = self.create_publisher(String, self.topic(SCENARIO_TOPIC),
+                                                   scenario_qos())
         self._flush_publishers.append(self._scenario_pub)
-        self._pose_pubs = [self.stream_publisher(PoseStamped, robot_topic(i, 'pose'))
+        self._pose_pubs = [self.stream_publisher(PoseStamped, self.topic(robot_topic(i, 'pose')))
                            for i in self.ids]
-        self._truth_pubs = [self.stream_publisher(Odometry, robot_topic(i, 'ground_truth'))
+        self._truth_pubs = [self.stream_publisher(Odometry,
+                                                  self.topic(robot_topic(i, 'ground_truth')))
                             for i in self.ids]
         self._disturbance_pubs = [self.stream_publisher(Vector3Stamped,
-                                                        robot_topic(i, 'disturbance'))
+                                                        self.topic(robot_topic(i, 'disturbance')))
                                   for i in self.ids]
         self.health = health.Health(self, 'plant', self._status,
                                     sim_time=lambda: max(self.k, 0) * self.period)
         self._effort_topics = [robot_topic(rid, 'wheel_effort') for rid in self.ids]
         for index, topic in enumerate(self._effort_topics):
             self.health.watch(topic)
-            self.stream_subscription(JointState, topic,
+            self.stream_subscription(JointState, self.topic(topic),
                                      lambda data, index=index: self._on_effort(index, data))
         # latched: a recorder or a late `ros2 topic echo` still gets the scenario
         self._scenario_pub.publish(String(data=scenario_to_yaml(scn.to_dict())))
@@ -170,18 +172,20 @@ class PlantNode(FormationNode):
     def expected_endpoints(self) -> list[tuple[str, str, str]]:
         """Return the endpoints the run needs: (``'publisher'``/``'subscription'``, topic, node).
 
-        Nodes by fully qualified name. The follower edges are the scenario's: follower i
+        Nodes by fully qualified name (in this plant's fleet), topics as ``names`` has
+        them (resolved in ``missing_endpoints``). The follower edges are the scenario's: follower i
         subscribes /robot_j/leader_estimate of each graph neighbour j, and /leader/state
         only if a_i0 > 0.
         """
         scn = self.scn
-        leader, recorder = '/' + LEADER_NODE, '/' + RECORDER_NODE
+        fleet = self.fleet
+        leader, recorder = f'{fleet}/{LEADER_NODE}', f'{fleet}/{RECORDER_NODE}'
         want: list[tuple[str, str, str]] = [
             ('subscription', CLOCK_TOPIC, leader),
             ('publisher', LEADER_TOPIC, leader),
         ]
         for rid in self.ids:
-            me = follower_fqn(rid)
+            me = fleet + follower_fqn(rid)
             want.append(('subscription', robot_topic(rid, 'pose'), me))
             want.append(('publisher', robot_topic(rid, 'wheel_effort'), me))
             want.append(('publisher', robot_topic(rid, 'leader_estimate'), me))
@@ -201,6 +205,7 @@ class PlantNode(FormationNode):
         seen: dict[tuple[str, str], set[str]] = {}
         missing = []
         for kind, topic, node in self.expected_endpoints():
+            topic = self.resolved(topic)
             key = (kind, topic)
             if key not in seen:
                 infos = (self.get_subscriptions_info_by_topic(topic) if kind == 'subscription'

@@ -56,7 +56,10 @@ class RecorderNode(FormationNode):
         except (FileExistsError, OSError) as exc:
             raise ConfigError('bag', str(exc)) from None
         self.health = health.Health(self, 'recorder', self._status)
-        self.recorder = TopicRecorder(self, self._writer, topics, on_message=self.health.input)
+        # the topics of this recorder's fleet, in the bag by their names at the root
+        resolved = {self.resolved(topic): topic for topic in topics}
+        self.recorder = TopicRecorder(self, self._writer, list(resolved),
+                                      on_message=self.health.input, bag_names=resolved)
         self.get_logger().info(f'recording {len(topics)} topics to {path} ({storage})')
 
     def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:

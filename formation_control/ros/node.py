@@ -17,7 +17,7 @@ from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 
 from formation_control.core.params import Scenario
-from formation_control.ros import parameters
+from formation_control.ros import names, parameters
 from formation_control.ros.names import GLOBAL_TOPICS, NS_PER_S, fleet_of
 from formation_control.ros.parameters import ParamSpec
 from formation_control.ros.qos import STREAM_DEPTH, stream_qos
@@ -91,6 +91,10 @@ class FormationNode(Node):
             return relative
         own = namespace.rsplit('/', 1)[1] + '/'
         return relative[len(own):] if relative.startswith(own) else self.fleet + name
+
+    def robot_topic(self, robot_id: int, suffix: str) -> str:
+        """Return :meth:`topic` of robot ``robot_id``'s topic ``suffix`` (e.g. ``pose``)."""
+        return self.topic(names.robot_topic(robot_id, suffix))
 
     def resolved(self, name: str) -> str:
         """Return the fully qualified name of run topic ``name`` in this fleet (remaps applied)."""

@@ -19,7 +19,7 @@ import the tools (the tools start the nodes).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from formation_control.bag import BagWriter
@@ -41,13 +41,16 @@ class TopicRecorder:
 
     ``topics``: the topics to record (None: every topic but hidden ones, unless
     ``include_hidden``). ``on_message(topic)`` is called for every message written (health
-    counters), ``on_subscribe(text)`` once per topic subscribed (a log line).
+    counters), ``on_subscribe(text)`` once per topic subscribed (a log line). ``bag_names``:
+    the name a (fully qualified) topic gets in the bag, when not its own (a namespaced
+    fleet's topics under their names at the root, as a lone run's and the engine's bags).
     """
 
     def __init__(self, node: FormationNode, writer: BagWriter, topics: Sequence[str] | None,
                  include_hidden: bool = False,
                  on_message: Callable[[str], None] | None = None,
-                 on_subscribe: Callable[[str], None] | None = None) -> None:
+                 on_subscribe: Callable[[str], None] | None = None,
+                 bag_names: Mapping[str, str] | None = None) -> None:
         """Record into the open ``writer`` through ``node``; look at the graph at once."""
         self.node = node
         self.writer = writer
@@ -57,6 +60,7 @@ class TopicRecorder:
         self.skipped: dict[str, str] = {}       # topic -> why it is not recorded
         self._on_message = on_message
         self._on_subscribe = on_subscribe
+        self._bag_names = dict(bag_names or {})
         self._clock = node.get_clock()
         self._timer = None
         self.discover()
@@ -102,7 +106,8 @@ class TopicRecorder:
         try:
             ensure_message_type(msgtype)
             msg_class = message_class(msgtype)
-            connection = self.writer.add_topic(topic, msgtype, [bag_qos(q) for q in offered])
+            connection = self.writer.add_topic(self._bag_names.get(topic, topic), msgtype,
+                                               [bag_qos(q) for q in offered])
         except (ValueError, ImportError, AttributeError) as exc:
             self.skipped[topic] = f'{msgtype}: {exc}'
             self.node.get_logger().error(f'cannot record {topic}: {self.skipped[topic]}')

@@ -30,6 +30,7 @@ from formation_control.ros.names import (
     RELIABILITIES,
     STORAGES,
     follower_fqn,
+    normalise_namespace,
 )
 from formation_control.ros.share import default_config
 
@@ -60,10 +61,16 @@ class RunOptions:
     follower_timeout: float | None = None    # None: the plant's default
     params: tuple[tuple[str, str, Any], ...] = ()         # (node, name, value) of --param
     node_prefix: str | None = None           # command before every node's, {name} replaced
+    namespace: str = ''                      # the fleet's namespace ('': the root), /NS
 
     def __post_init__(self) -> None:
         """Check every option that does not need the scenario (ConfigError naming it)."""
         config.choice(self.mode, MODES, '--mode')
+        try:
+            object.__setattr__(self, 'namespace',
+                               normalise_namespace(config.string(self.namespace, '--namespace')))
+        except ValueError as exc:
+            raise ConfigError('--namespace', str(exc)) from None
         config.choice(self.storage, STORAGES, '--storage')
         config.choice(self.executor, EXECUTORS, '--executor')
         config.choice(self.estimate_qos, RELIABILITIES, '--estimate-qos')
@@ -98,7 +105,7 @@ class RunOptions:
             leader_silence=parse_leader_silence(args.leader_silence),
             neighbour_timeout=args.neighbour_timeout, follower_timeout=args.follower_timeout,
             params=tuple(parse_param(text) for text in args.param),
-            node_prefix=args.node_prefix)
+            node_prefix=args.node_prefix, namespace=args.namespace or '')
 
     def replace(self, **changes: Any) -> RunOptions:
         """Return a copy with some options changed (checked again)."""
@@ -161,6 +168,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='bag storage (default: %(default)s)')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID of the run (default: one derived from the pid)')
+    parser.add_argument('--namespace', default=None, metavar='NS',
+                        help='run the whole fleet under the namespace NS: its nodes, topics '
+                        'and /clock (NS/clock); /diagnostics stays global (default: none)')
     parser.add_argument('--single-process', action='store_true',
                         help='run all nodes in one process on one executor (for large N)')
     parser.add_argument('--network', action='store_true',
@@ -259,7 +269,8 @@ def node_parameters(options: RunOptions, scn: Scenario) -> NodeParameters:
         if key not in params:
             raise ConfigError('--param', f'node {key} is not started in this run')
         params[key][name] = value
-    return {name: {'ros__parameters': values} for name, values in params.items()}
+    return {options.namespace + name: {'ros__parameters': values}
+            for name, values in params.items()}
 
 
 def prepare(options: RunOptions) -> tuple[Scenario, NodeParameters]:

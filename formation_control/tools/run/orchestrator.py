@@ -36,6 +36,7 @@ import yaml
 from formation_control.core.config import ConfigError, load_yaml_file
 from formation_control.core.params import Scenario
 from formation_control.ros.names import (
+    CLOCK_TOPIC,
     EXECUTOR_ENV,
     EXIT_CONFIG,
     EXIT_FAILED,
@@ -78,13 +79,15 @@ def run_environment(domain_id: int, network: bool, ros_log_dir: Path,
 
 
 def node_processes(scn: Scenario, params_file: Path, log_dir: Path, single_process: bool,
-                   record: bool, prefix: str | None = None) -> list[NodeProcess]:
+                   record: bool, prefix: str | None = None, namespace: str = ''
+                   ) -> list[NodeProcess]:
     """Return the processes of a run in start order (the recorder first, the plant last).
 
     ``prefix``: a command put before each node's (``{name}``: the process name).
+    ``namespace``: the fleet's (``/NS``; ``''`` the root): every node in it, /clock too.
     """
     python = sys.executable
-    ros_args = ['--ros-args', '--params-file', str(params_file)]
+    ros_args = ['--ros-args', '--params-file', str(params_file), *fleet_remaps(namespace)]
 
     def proc(name: str, argv: list[str]) -> NodeProcess:
         if prefix:
@@ -96,12 +99,18 @@ def node_processes(scn: Scenario, params_file: Path, log_dir: Path, single_proce
 
     if single_process:
         return [proc(SYSTEM_PROCESS, [python, '-m', WORKER_MODULE, '--single-process-worker',
-                                      str(params_file)])]
-    procs = [node('recorder', 'recorder_node')] if record else []
-    procs += [node(f'follower_{i}', 'follower_node', '-r', f'__ns:={follower_namespace(i)}')
-              for i in scn.robot_ids]
-    procs += [node('leader', 'leader_node'), node('plant', 'plant_node')]
+                                      str(params_file), namespace])]
+    ns = ('-r', f'__ns:={namespace}') if namespace else ()
+    procs = [node('recorder', 'recorder_node', *ns)] if record else []
+    procs += [node(f'follower_{i}', 'follower_node', '-r',
+                   f'__ns:={namespace}{follower_namespace(i)}') for i in scn.robot_ids]
+    procs += [node('leader', 'leader_node', *ns), node('plant', 'plant_node', *ns)]
     return procs
+
+
+def fleet_remaps(namespace: str) -> list[str]:
+    """ROS arguments that put a fleet's /clock under its namespace (none at the root)."""
+    return ['-r', f'{CLOCK_TOPIC}:={namespace}{CLOCK_TOPIC}'] if namespace else []
 
 
 def parse_summary(text: str) -> dict | None:
@@ -172,7 +181,7 @@ def run(options: RunOptions) -> int:
     params_file.write_text(yaml.safe_dump(parameters, sort_keys=False))
     env = run_environment(domain_id, options.network, log_dir / 'ros', options.executor)
     procs = node_processes(scn, params_file, log_dir, options.single_process,
-                           bag_path is not None, options.node_prefix)
+                           bag_path is not None, options.node_prefix, options.namespace)
     plant = procs[-1]
     others = [p for p in procs if p is not plant and p.name != 'recorder']
     recorders = [p for p in procs if p.name == 'recorder']
@@ -241,11 +250,11 @@ def _analyse(options: RunOptions, bag_path: Path, summary: dict, domain_id: int)
 # -- single process -----------------------------------------------------------------------
 
 
-def run_single_process(params_file: Path) -> int:
+def run_single_process(params_file: Path, namespace: str = '') -> int:
     """Run every node of ``params_file`` in this process on one executor; exit status.
 
     The nodes are those the params file has sections for (``/plant``, ``/leader``,
-    ``/robot_<id>/follower``, ``/recorder``); each reads its own section.
+    ``/robot_<id>/follower``, ``/recorder``, each under ``namespace``); each reads its own.
     """
     from formation_control.nodes.follower_node import FollowerNode
     from formation_control.nodes.leader_node import LeaderNode
@@ -257,24 +266,25 @@ def run_single_process(params_file: Path) -> int:
     sections = load_yaml_file(params_file)
 
     def build(nodes: list[FormationNode]) -> None:
-        if '/recorder' in sections:
-            nodes.append(RecorderNode())
+        fleet = namespace or '/'
+        if f'{namespace}/recorder' in sections:
+            nodes.append(RecorderNode(namespace=fleet))
         for name in sections:
-            robot_id = robot_id_of_follower(name)
-            if robot_id is not None:
-                nodes.append(FollowerNode(namespace=follower_namespace(robot_id)))
-        nodes.append(LeaderNode())
-        nodes.append(PlantNode())         # the last: its end ends the run
+            robot_id = robot_id_of_follower(name.removeprefix(namespace))
+            if robot_id is not None and name.startswith(namespace):
+                nodes.append(FollowerNode(namespace=namespace + follower_namespace(robot_id)))
+        nodes.append(LeaderNode(namespace=fleet))
+        nodes.append(PlantNode(namespace=fleet))         # the last: its end ends the run
 
-    return runtime.run_nodes(build, ['--ros-args', '--params-file', str(params_file)],
-                             'formation_control')
+    return runtime.run_nodes(build, ['--ros-args', '--params-file', str(params_file),
+                                     *fleet_remaps(namespace)], 'formation_control')
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m formation_control.tools.run.orchestrator`` (the options of ``run``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ['--single-process-worker']:
-        return run_single_process(Path(argv[1]))
+        return run_single_process(Path(argv[1]), argv[2] if len(argv) > 2 else '')
     parser = argparse.ArgumentParser(prog=f'python -m {WORKER_MODULE}',
                                      description='run the scenario as ROS 2 nodes over DDS')
     add_arguments(parser)
