@@ -326,3 +326,21 @@ def test_qos_profiles_are_stored(tmp_path: Path) -> None:
         (profile,) = conn.ext.offered_qos_profiles
     assert profile.depth == 10
     assert profile.durability.name == 'TRANSIENT_LOCAL'
+
+
+def test_frames_follow_rep_105(tmp_path: Path, run: RunArrays) -> None:
+    """World-frame states in ``world``; the body-frame command in ``robot_<id>/base_link``."""
+    out = write_run(tmp_path / 'bag', run)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    frames: dict[str, set[str]] = {}
+    with Reader(out) as reader:
+        wanted = [c for c in reader.connections
+                  if c.topic.endswith(('/cmd_vel', '/state_estimate', '/pose', '/leader/state'))]
+        for connection, _, raw in reader.messages(connections=wanted):
+            msg = store.deserialize_cdr(raw, connection.msgtype)
+            frames.setdefault(connection.topic, set()).add(msg.header.frame_id)
+    for i in run.robot_ids:
+        assert frames[f'/robot_{i}/cmd_vel'] == {f'robot_{i}/base_link'}
+        assert frames[f'/robot_{i}/state_estimate'] == {'world'}
+        assert frames[f'/robot_{i}/pose'] == {'world'}
+    assert frames['/leader/state'] == {'world'}
