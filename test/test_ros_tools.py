@@ -270,6 +270,17 @@ def test_params_file_has_the_orchestrators_sections(tmp_path: Path) -> None:
     assert realtime['/plant']['ros__parameters']['duration'] == 5.0
 
 
+def test_params_file_of_a_namespaced_fleet(tmp_path: Path) -> None:
+    out = tmp_path / 'params.yaml'
+    assert cli.main(['params', '--config', str(PAPER), '--out', str(out),
+                     '--namespace', 'fleet_a']) == 0
+    text = out.read_text()
+    assert '-r /clock:=/fleet_a/clock' in text and '-r __ns:=/fleet_a/robot_1' in text
+    assert list(yaml.safe_load(text)) == [
+        '/fleet_a/plant', '/fleet_a/leader', '/fleet_a/robot_1/follower',
+        '/fleet_a/robot_2/follower', '/fleet_a/robot_3/follower', '/fleet_a/markers']
+
+
 def test_params_refuses_a_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     data = yaml.safe_load(PAPER.read_text())
     data['gains']['kinematic']['k1'] = -1.0

@@ -26,12 +26,18 @@ from formation_control.tools.run.options import RunOptions, prepare
 
 
 def run_parameters(config: str | Path, mode: str = 'lockstep', duration: float | None = None,
-                   markers: bool = True) -> dict[str, dict[str, Any]]:
-    """Return the params-file mapping of a run of ``config`` (validated; ConfigError)."""
-    _, params = prepare(RunOptions(config=Path(config), mode=mode, duration=duration))
+                   markers: bool = True, namespace: str = '') -> dict[str, dict[str, Any]]:
+    """Return the params-file mapping of a run of ``config`` (validated; ConfigError).
+
+    ``namespace``: the fleet's (sections ``/NS/plant``, ...; see ``run --namespace``).
+    """
+    options = RunOptions(config=Path(config), mode=mode, duration=duration,
+                         namespace=namespace)
+    _, params = prepare(options)
     if markers:
         from formation_control.nodes.markers_node import parameters_of_markers
-        params[f'/{MARKERS_NODE}'] = {'ros__parameters': parameters_of_markers()}
+        params[f'{options.namespace}/{MARKERS_NODE}'] = {
+            'ros__parameters': parameters_of_markers()}
     return params
 
 
@@ -44,6 +50,10 @@ def params_yaml(config: str | Path, params: dict[str, dict[str, Any]]) -> str:
         '# as `formation-control run` passes them (written by `formation-control params`).\n'
         '# Use: ros2 run formation_control <node> --ros-args --params-file THIS_FILE\n'
         f'#      (a follower also needs its namespace: -r __ns:={example})\n')
+    fleet = next((name.removesuffix('/plant') for name in params if name.endswith('/plant')), '')
+    if fleet:
+        header += (f'# A fleet under {fleet}: every other node with -r __ns:={fleet}, and every '
+                   f'node with -r /clock:={fleet}/clock\n')
     return header + yaml.safe_dump(params, sort_keys=False)
 
 
@@ -57,11 +67,16 @@ def add_arguments(parser: argparse.ArgumentParser, default_config: str) -> None:
                         help='pacing the nodes are configured for (default: %(default)s)')
     parser.add_argument('--duration', type=float, default=None,
                         help='simulated seconds the plant runs (default: the scenario\'s)')
+    parser.add_argument('--namespace', default='', metavar='NS',
+                        help='sections for a fleet under NS (/NS/plant, ...; start each node '
+                        'with -r __ns:=/NS, the followers /NS/robot_<id>, and every node with '
+                        '-r /clock:=/NS/clock)')
 
 
 def write(args: argparse.Namespace) -> int:
     """Write (or print) the params file of ``args.config``; return 0."""
-    params = run_parameters(args.config, args.mode, args.duration)
+    params = run_parameters(args.config, args.mode, args.duration,
+                            namespace=getattr(args, 'namespace', ''))
     text = params_yaml(args.config, params)
     if args.out is None:
         sys.stdout.write(text)
