@@ -1,16 +1,15 @@
 """Scenario parameters: dataclasses loaded from YAML and validated.
 
-``load_scenario`` refuses a bad scenario with one ``ConfigError`` that names the key and
-the reason: unknown or missing keys, wrong types, non-finite or non-positive values, a
-graph that is not connected or symmetric, no follower linked to the leader, H not
-positive definite (Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not
-stable when sampled, k_b below the leader's acceleration bound (Theorem 1), a sampled
-consensus that is unstable (with the values that would be stable), a leader-frame slot
-that the leader's turns would make reverse.
+``load_scenario`` refuses a bad scenario with one ``ConfigError`` that names the key and the
+reason: unknown or missing keys, wrong types, non-finite or non-positive values, a graph that
+is not connected or symmetric, no follower linked to the leader, H not positive definite
+(Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not stable when sampled, k_b
+below the leader's acceleration bound (Theorem 1), a sampled consensus that is unstable
+(with the values that would be stable), kinematic gains unstable when sampled
+(``core/sampled.py``), a leader-frame slot that the leader's turns would make reverse.
 
-The ``gains`` section, and each of its groups, may be left out: a missing group is
-designed for the scenario's period, robot and leader (``core/design.py``); a group that
-is given is taken as it is and checked.
+The ``gains`` section, and each of its groups, may be left out: a missing group is designed
+for the scenario's period, robot and leader (``core/design.py``); a given one is checked.
 """
 
 from __future__ import annotations
@@ -23,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_control.core import config, design
+from formation_control.core import config, design, sampled
 from formation_control.core import graph as graph_mod
 from formation_control.core.config import ConfigError
 from formation_control.core.dynamic import DynamicGains
@@ -395,6 +394,9 @@ def _validate_gains(s: Scenario) -> None:
         normalised=s.variant.consensus == 'normalised',
         switching=s.variant.estimator == 'proposed',
         bounds=acceleration_bounds(s.leader, s.scenario.duration))
+    refusal = refusal or sampled.check_kinematic(
+        s.gains.kinematic, s.scenario.control_period, s.variant.controller, s.leader,
+        s.scenario.duration)
     if refusal is not None:
         raise ConfigError(refusal.key, refusal.reason)
 

@@ -1,10 +1,9 @@
 """Follower node: one robot's estimator, observer and controller (a core ``Follower``).
 
-Node ``follower`` in the robot's namespace ``/robot_<id>``. Inputs, only along the
-graph's edges: its own measured pose (/robot_<id>/pose), /leader/state if a_i0 > 0, and
-/robot_<j>/leader_estimate of each graph neighbour j. Outputs, all stamped ``t_k``:
-wheel_effort, leader_estimate (with its information age), cmd_vel, state_estimate,
-disturbance_estimate; and its health on /diagnostics (1 Hz wall).
+Node ``follower`` in the robot's namespace ``[FLEET]/robot_<id>``. Inputs, only along the
+graph's edges: its pose, leader/state if a_i0 > 0, robot_<j>/leader_estimate of each graph
+neighbour j (in its fleet). Outputs, stamped ``t_k``: wheel_effort, leader_estimate (with
+its information age), cmd_vel, state_estimate, disturbance_estimate; /diagnostics (1 Hz).
 
 The node only moves messages: each input is decoded and handed to the follower's inbox
 (:class:`~formation_control.core.inbox.Inbox`: validation, holding, which message step k
@@ -12,18 +11,18 @@ uses, staleness, information age; the engine uses the same rules), each step's i
 to the core :class:`~formation_control.core.follower.Follower`, its outputs are encoded
 and published. What is left here is wall-clock time: in lockstep, a neighbour (or the
 leader) silent for ``neighbour_timeout`` wall seconds is given up on (left out of the
-consensus until it is heard again); in realtime, each pose is stepped at once and a step
-that ends after the plant's next tick counts as an overrun.
+consensus until it is heard again); in realtime, each pose is stepped at once, and a step
+that ends over a period after its pose arrived (a missed deadline) counts as an overrun.
 
 With a fault file (parameter ``faults``, :mod:`formation_control.core.faults`) the inputs
-go through the fault model first. The gains (``gains.<section>.<name>``) can be set while
-the node runs: a new value is checked by validating the scenario it makes (refused with the
-ConfigError's reason) and takes effect from the next step; the follower's state is kept.
+go through the fault model first. The gains (``gains.<section>.<name>``) may be set while it
+runs: checked by validating the scenario they make, used from the next step, state kept.
 """
 
 from __future__ import annotations
 
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -44,6 +43,7 @@ from formation_control.ros.names import (
     FRAME_ID,
     LEADER_CHILD_FRAME,
     LEADER_TOPIC,
+    body_frame,
     estimate_topic,
     follower_namespace,
     period_ns,
@@ -79,6 +79,16 @@ CRASH_AT_STEP = ParamSpec('crash_at_step', -1, 'test hook: raise an exception at
                           'as a crash would (-1: never)', config.integer, read_only=True)
 RELIABILITY = parameters.estimate_reliability('QoS of the leader_estimate topics: '
                                               'reliable | best_effort')
+ROBOT_ID = ParamSpec('robot_id', 0, 'id of this follower in the scenario (default: from the '
+                     'namespace .../robot_<id>)', config.integer, read_only=True)
+NEIGHBOUR_IDS = ParamSpec('neighbour_ids', [0], 'graph neighbours whose leader estimates this '
+                          'follower subscribes to (default: the scenario\'s)', config.int_list,
+                          read_only=True)
+LEADER_LINK = ParamSpec('leader_link', 0.0, 'weight a_i0 of the link to the leader (default: '
+                        'the scenario\'s)', config.number, read_only=True)
+#: Every parameter of the follower but the gains (``--help``).
+PARAMETERS = (parameters.SCENARIO, parameters.MODE, ROBOT_ID, NEIGHBOUR_IDS, LEADER_LINK,
+              *TUNABLE.values(), FAULTS, RELIABILITY, CRASH_AT_STEP)
 
 
 def warm_up(scn: Scenario, robot_id: int) -> None:
@@ -100,6 +110,8 @@ def _source_name(source: int) -> str:
 
 class FollowerNode(FormationNode):
     """One follower: hands its inputs to its inbox, steps its core ``Follower``."""
+
+    robot_namespace = True
 
     def __init__(self, **kwargs: Any) -> None:
         """Declare the parameters; create the subscriptions (graph edges) and topics."""
@@ -126,7 +138,6 @@ class FollowerNode(FormationNode):
         self._pose_arrived = time.monotonic()
         self.step_gaps = 0
         self.overruns = 0
-        self._schedule: float | None = None  # realtime: wall time of step 0, estimated
         self._step_ms_max = 0.0
         self._step_ms_sum = 0.0
         self._steps_done = 0
@@ -137,25 +148,25 @@ class FollowerNode(FormationNode):
         self._effort_encoder = codec.WheelEffortEncoder()
         self._estimate_encoder = codec.OdometryEncoder(LEADER_CHILD_FRAME)
         self._state_encoder = codec.OdometryEncoder(robot_frame(rid))
-        self._twist_encoder = codec.TwistEncoder()
+        self._twist_encoder = codec.TwistEncoder(body_frame(rid))
         self._vector_encoder = codec.Vector3Encoder()
         qos = estimate_qos(reliability)
-        self._effort_pub = self.stream_publisher(JointState, robot_topic(rid, 'wheel_effort'))
-        self._estimate_pub = self.stream_publisher(Odometry, estimate_topic(rid), qos=qos)
-        self._cmd_pub = self.stream_publisher(TwistStamped, robot_topic(rid, 'cmd_vel'))
-        self._state_pub = self.stream_publisher(Odometry, robot_topic(rid, 'state_estimate'))
-        self._disturbance_pub = self.stream_publisher(
-            Vector3Stamped, robot_topic(rid, 'disturbance_estimate'))
+        own = partial(self.robot_topic, rid)
+        self._effort_pub = self.stream_publisher(JointState, own('wheel_effort'))
+        self._estimate_pub = self.stream_publisher(Odometry, own('leader_estimate'), qos=qos)
+        self._cmd_pub = self.stream_publisher(TwistStamped, own('cmd_vel'))
+        self._state_pub = self.stream_publisher(Odometry, own('state_estimate'))
+        self._disturbance_pub = self.stream_publisher(Vector3Stamped, own('disturbance_estimate'))
         self.pose_topic = robot_topic(rid, 'pose')
         self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
-        self.stream_subscription(PoseStamped, self.pose_topic, self.on_pose)
+        self.stream_subscription(PoseStamped, own('pose'), self.on_pose)
         if self.linked:
             self.health.watch(LEADER_TOPIC)
-            self.stream_subscription(Odometry, LEADER_TOPIC, self.on_leader)
+            self.stream_subscription(Odometry, self.topic(LEADER_TOPIC), self.on_leader)
         for j in self.neighbour_ids:
             self.health.watch(estimate_topic(j))
-            self.stream_subscription(Odometry, estimate_topic(j),
+            self.stream_subscription(Odometry, self.topic(estimate_topic(j)),
                                      lambda msg, j=j: self.on_neighbour(j, msg), qos=qos)
         if self.mode == 'lockstep':
             self.steady_timer(CHECK_PERIOD_S, self._check_silent)
@@ -173,10 +184,8 @@ class FollowerNode(FormationNode):
         values; overrides build a modified scenario that is validated again (ConfigError).
         """
         namespace_id = robot_id_of_namespace(self.get_namespace())
-        robot_id = self.declare(ParamSpec(
-            'robot_id', namespace_id if namespace_id is not None else 0,
-            'id of this follower in the scenario (default: from the namespace /robot_<id>)',
-            config.integer, read_only=True))
+        robot_id = self.declare(ROBOT_ID._replace(
+            default=namespace_id if namespace_id is not None else 0))
         if robot_id == 0:
             raise ConfigError('robot_id', 'required parameter missing: the follower id '
                               f'(one of {scn.robot_ids}); -p robot_id:=N or namespace /robot_N')
@@ -189,10 +198,7 @@ class FollowerNode(FormationNode):
                 f'running outside the robot namespace: start with -r __ns:='
                 f'{follower_namespace(robot_id)} so that the plant finds this follower')
         graph_neighbours = scn.neighbours_of(robot_id)
-        neighbour_ids = self.declare(ParamSpec(
-            'neighbour_ids', list(graph_neighbours),
-            'graph neighbours whose leader estimates this follower subscribes to',
-            config.int_list, read_only=True))
+        neighbour_ids = self.declare(NEIGHBOUR_IDS._replace(default=list(graph_neighbours)))
         for j in neighbour_ids:
             if j not in graph_neighbours:
                 raise ConfigError('neighbour_ids', f'robot {j} is not a graph neighbour of '
@@ -203,10 +209,9 @@ class FollowerNode(FormationNode):
         defaults = {'leader_link': float(spec.leader_link), **gain_values(scn)}
         changes = {}
         for key, default in defaults.items():
-            what = ('weight a_i0 of the link to the leader' if key == 'leader_link' else
-                    f'{key.split(".")[1]} gain {key.split(".")[2]} (may be set while running)')
-            value = self.declare(ParamSpec(key, default, what, config.number,
-                                           read_only=key == 'leader_link'))
+            spec = (LEADER_LINK._replace(default=default) if key == 'leader_link'
+                    else parameters.gain_spec(key, default))
+            value = self.declare(spec)
             if value != default:
                 changes[key] = value
         if changes:
@@ -304,12 +309,10 @@ class FollowerNode(FormationNode):
     # -- realtime -----------------------------------------------------------------------------
     def _realtime_step(self, k: int, pose: np.ndarray) -> None:
         arrived = time.monotonic()
-        offset = arrived - k * self.period
-        self._schedule = offset if self._schedule is None else min(self._schedule, offset)
         if k > self.step_index + 1 and self.step_index >= 0:
             self.step_gaps += k - self.step_index - 1   # poses lost: the core predicts
         self._step(k, self.inbox.realtime_inputs(k, pose))
-        if time.monotonic() > self._schedule + (k + 1) * self.period:
+        if time.monotonic() - arrived > self.period:
             self.overruns += 1         # finished after the plant's next tick: too late
 
     # -- outputs ------------------------------------------------------------------------------
@@ -434,6 +437,9 @@ class FollowerNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the follower node; return its exit status."""
+    if runtime.printed_usage(args, lambda: parameters.usage(
+            'follower_node', FOLLOWER_NODE, __doc__, PARAMETERS, parameters.gains_usage())):
+        return 0
     # one robot's observer prediction per step: the interpreted RK4 loop (~0.1 ms) spares
     # the process numba and llvmlite (~100 MB and 0.2 s of imports)
     model.use_kernel('interpreted')

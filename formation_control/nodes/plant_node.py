@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -67,17 +68,23 @@ from formation_control.ros.qos import scenario_qos
 CHECK_PERIOD_S = 0.02
 
 DURATION = ParamSpec('duration', 0.0, 'simulated time to run [s]; 0: the scenario\'s duration',
-                     config.non_negative)
+                     config.non_negative, read_only=True)
 WAIT_FOR_RECORDER = ParamSpec('wait_for_recorder', False, 'wait for the recorder\'s '
-                              'subscriptions before step 0', config.boolean)
+                              'subscriptions before step 0', config.boolean, read_only=True)
 WAIT_FOR_CLOCK_SUBSCRIBERS = ParamSpec(
     'wait_for_clock_subscribers', [''], 'more nodes (fully qualified names: a monitor, a '
-    'test probe) whose /clock subscription is waited for before step 0', config.string_list)
+    'test probe) whose /clock subscription is waited for before step 0', config.string_list,
+    read_only=True)
 GRAPH_TIMEOUT = ParamSpec('graph_timeout', 60.0, 'wall seconds to wait for the ROS graph '
-                          'before step 0', config.positive)
+                          'before step 0 (may be set while waiting)', config.positive)
 FOLLOWER_TIMEOUT = ParamSpec('follower_timeout', 2.0, 'lockstep: wall seconds after which a '
                              'silent follower is no longer waited for (its last effort is '
-                             'held)', config.positive)
+                             'held; may be set while running)', config.positive)
+#: Parameters that may be set while the plant runs (attributes of the node of that name).
+SETTABLE = {spec.name: spec for spec in (GRAPH_TIMEOUT, FOLLOWER_TIMEOUT)}
+#: Every parameter of the plant (``--help``).
+PARAMETERS = (parameters.SCENARIO, parameters.MODE, DURATION, WAIT_FOR_RECORDER,
+              WAIT_FOR_CLOCK_SUBSCRIBERS, GRAPH_TIMEOUT, FOLLOWER_TIMEOUT)
 
 
 class PlantNode(FormationNode):
@@ -125,46 +132,60 @@ class PlantNode(FormationNode):
         self._vector_encoder = codec.Vector3Encoder()
         # the core compiles its integrator on first use: before the graph, not in step 0
         self._integrate()
-        self._clock_pub = self.stream_publisher(ClockMsg, CLOCK_TOPIC)
-        self._scenario_pub = self.create_publisher(String, SCENARIO_TOPIC, scenario_qos())
+        self._clock_pub = self.stream_publisher(ClockMsg, self.topic(CLOCK_TOPIC))
+        self._scenario_pub = self.create_publisher(String, self.topic(SCENARIO_TOPIC),
+                                                   scenario_qos())
         self._flush_publishers.append(self._scenario_pub)
-        self._pose_pubs = [self.stream_publisher(PoseStamped, robot_topic(i, 'pose'))
+        self._pose_pubs = [self.stream_publisher(PoseStamped, self.topic(robot_topic(i, 'pose')))
                            for i in self.ids]
-        self._truth_pubs = [self.stream_publisher(Odometry, robot_topic(i, 'ground_truth'))
+        self._truth_pubs = [self.stream_publisher(Odometry,
+                                                  self.topic(robot_topic(i, 'ground_truth')))
                             for i in self.ids]
         self._disturbance_pubs = [self.stream_publisher(Vector3Stamped,
-                                                        robot_topic(i, 'disturbance'))
+                                                        self.topic(robot_topic(i, 'disturbance')))
                                   for i in self.ids]
-        self.health = health.Health(self, 'plant', self._status)
+        self.health = health.Health(self, 'plant', self._status,
+                                    sim_time=lambda: max(self.k, 0) * self.period)
         self._effort_topics = [robot_topic(rid, 'wheel_effort') for rid in self.ids]
         for index, topic in enumerate(self._effort_topics):
             self.health.watch(topic)
-            self.stream_subscription(JointState, topic,
+            self.stream_subscription(JointState, self.topic(topic),
                                      lambda data, index=index: self._on_effort(index, data))
         # latched: a recorder or a late `ros2 topic echo` still gets the scenario
         self._scenario_pub.publish(String(data=scenario_to_yaml(scn.to_dict())))
         self._check_timer = self.steady_timer(CHECK_PERIOD_S, self._check)
+        self.add_on_set_parameters_callback(
+            lambda params: parameters.verdict(lambda: parameters.check_changes(SETTABLE,
+                                                                               params)))
+        self.add_post_set_parameters_callback(self._apply_parameters)
         shown = self.ids if n <= 10 else '[' + ', '.join(map(str, self.ids[:10])) + ', ...]'
         self.get_logger().info(
             f'{self.mode} plant for {n} followers {shown}, {self.steps} steps of '
             f'{self.period} s; waiting for the graph')
 
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        """Post-set: the new timeouts from the next check on."""
+        for name, value in parameters.check_changes(SETTABLE, params).items():
+            setattr(self, name, value)
+
     # -- graph -----------------------------------------------------------------------------
     def expected_endpoints(self) -> list[tuple[str, str, str]]:
         """Return the endpoints the run needs: (``'publisher'``/``'subscription'``, topic, node).
 
-        Nodes by fully qualified name. The follower edges are the scenario's: follower i
+        Nodes by fully qualified name (in this plant's fleet), topics as ``names`` has
+        them (resolved in ``missing_endpoints``). The follower edges are the scenario's: follower i
         subscribes /robot_j/leader_estimate of each graph neighbour j, and /leader/state
         only if a_i0 > 0.
         """
         scn = self.scn
-        leader, recorder = '/' + LEADER_NODE, '/' + RECORDER_NODE
+        fleet = self.fleet
+        leader, recorder = f'{fleet}/{LEADER_NODE}', f'{fleet}/{RECORDER_NODE}'
         want: list[tuple[str, str, str]] = [
             ('subscription', CLOCK_TOPIC, leader),
             ('publisher', LEADER_TOPIC, leader),
         ]
         for rid in self.ids:
-            me = follower_fqn(rid)
+            me = fleet + follower_fqn(rid)
             want.append(('subscription', robot_topic(rid, 'pose'), me))
             want.append(('publisher', robot_topic(rid, 'wheel_effort'), me))
             want.append(('publisher', robot_topic(rid, 'leader_estimate'), me))
@@ -184,6 +205,7 @@ class PlantNode(FormationNode):
         seen: dict[tuple[str, str], set[str]] = {}
         missing = []
         for kind, topic, node in self.expected_endpoints():
+            topic = self.resolved(topic)
             key = (kind, topic)
             if key not in seen:
                 infos = (self.get_subscriptions_info_by_topic(topic) if kind == 'subscription'
@@ -375,6 +397,9 @@ class PlantNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the plant node; return its exit status."""
+    if runtime.printed_usage(args, lambda: parameters.usage('plant_node', PLANT_NODE, __doc__,
+                                                            PARAMETERS)):
+        return 0
     model.use_kernel('compiled')    # compiled (or loaded from cache) before the first step
     return runtime.run_node(PlantNode, args, PLANT_NODE)
 
