@@ -73,6 +73,12 @@ def _mib(n: float) -> str:
     return f'{n / 2**20:.0f} MiB'
 
 
+def check_follower_list(followers: Any) -> None:
+    """Refuse a ``followers`` section that is not a list of 1 to MAX_FOLLOWERS entries."""
+    if not isinstance(followers, list) or not 0 < len(followers) <= MAX_FOLLOWERS:
+        raise ConfigError('followers', f'expected a list of 1 to {MAX_FOLLOWERS} followers')
+
+
 def check_settings(settings: Any, followers: int) -> None:
     """Check a scenario's ``Settings`` (duration, control_period, plant_substeps) for a run."""
     check_run(config.positive(settings.duration, 'scenario.duration'),

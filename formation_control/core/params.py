@@ -1,15 +1,15 @@
 """Scenario parameters: dataclasses loaded from YAML and validated.
 
-``load_scenario`` refuses a bad scenario with one ``ConfigError`` that names the key and
-the reason: unknown or missing keys, wrong types, non-finite or non-positive values, a
-graph that is not connected or symmetric, no follower linked to the leader, H not
-positive definite (Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not
-stable when sampled, k_b below the leader's acceleration bound (Theorem 1), a sampled
-consensus that is unstable (with the values that would be stable), a leader-frame slot
-that the leader's turns would make reverse, a run too long or too large (core/limits.py).
-The ``gains`` section, and each of its groups, may be left out: a missing group is
-designed for the scenario's period, robot and leader (``core/design.py``); a group that
-is given is taken as it is and checked.
+``load_scenario`` refuses a bad scenario with one ``ConfigError`` that names the key and the
+reason: unknown or missing keys, wrong types, non-finite or non-positive values, a graph that
+is not connected or symmetric, no follower linked to the leader, H not positive definite
+(Lemma 1), observer error dynamics not Hurwitz (Theorem 2) or not stable when sampled, k_b
+below the leader's acceleration bound (Theorem 1), a sampled consensus that is unstable
+(with the values that would be stable), kinematic gains unstable when sampled
+(``core/sampled.py``), a leader-frame slot that the leader's turns would make reverse, a run
+too long or too large for this machine (``core/limits.py``).
+The ``gains`` section, and each of its groups, may be left out: a missing group is designed
+for the scenario's period, robot and leader (``core/design.py``); a given one is checked.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_control.core import config, design, limits
+from formation_control.core import config, design, limits, sampled
 from formation_control.core import graph as graph_mod
 from formation_control.core.config import ConfigError
 from formation_control.core.dynamic import DynamicGains
@@ -262,9 +262,7 @@ def scenario_from_dict(data: Any) -> Scenario:
     leader = _build(LeaderParams, leader_data, 'leader', allowed=LEADER_KEYS[trajectory])
     robot = _build(RobotParams, data['robot'], 'robot')
     followers_data = data['followers']
-    n_max = limits.MAX_FOLLOWERS
-    if not isinstance(followers_data, list) or not 0 < len(followers_data) <= n_max:
-        raise ConfigError('followers', f'expected a list of 1 to {n_max} followers')
+    limits.check_follower_list(followers_data)
     followers = tuple(_build(FollowerSpec, f, f'followers[{i}]')
                       for i, f in enumerate(followers_data))
     limits.check_settings(settings, len(followers))     # before the gain design samples it
@@ -302,8 +300,7 @@ def _adjacency(value: Any, n: int) -> np.ndarray:
     rows = []
     for i, row in enumerate(value):
         if not isinstance(row, list) or len(row) != n:
-            raise ConfigError(f'{key}[{i}]', f'expected a row of {n} numbers, got '
-                              f'{config.short(row)}')
+            raise ConfigError(f'{key}[{i}]', f'expected {n} numbers, got {config.short(row)}')
         rows.append([config.number(x, f'{key}[{i}][{j}]') for j, x in enumerate(row)])
     return np.array(rows, dtype=float).reshape(n, n)
 
@@ -397,6 +394,9 @@ def _validate_gains(s: Scenario) -> None:
         normalised=s.variant.consensus == 'normalised',
         switching=s.variant.estimator == 'proposed',
         bounds=acceleration_bounds(s.leader, s.scenario.duration))
+    refusal = refusal or sampled.check_kinematic(
+        s.gains.kinematic, s.scenario.control_period, s.variant.controller, s.leader,
+        s.scenario.duration)
     if refusal is not None:
         raise ConfigError(refusal.key, refusal.reason)
 
