@@ -166,6 +166,18 @@ def test_too_many_followers_and_processes_are_refused(monkeypatch: pytest.Monkey
     assert 0 < limits.process_capacity() or limits.available_memory() == 0
 
 
+def test_run_refuses_more_node_processes_than_the_machine_starts(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from formation_control.tools.run.options import RunOptions, prepare
+
+    monkeypatch.setattr(limits, 'process_capacity', lambda: 4)
+    with pytest.raises(ConfigError, match='followers: 3 followers need 5 node processes; .*'
+                       'use --single-process'):
+        prepare(RunOptions())
+    prepare(RunOptions(single_process=True))       # one process: accepted
+    prepare(RunOptions(), starting=False)          # `params` starts nothing
+
+
 def test_run_options_refuse_huge_timeouts() -> None:
     from formation_control.tools.run.options import RunOptions
 

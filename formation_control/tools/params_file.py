@@ -33,7 +33,7 @@ def run_parameters(config: str | Path, mode: str = 'lockstep', duration: float |
     """
     options = RunOptions(config=Path(config), mode=mode, duration=duration,
                          namespace=namespace)
-    _, params = prepare(options)
+    _, params = prepare(options, starting=False)
     if markers:
         from formation_control.nodes.markers_node import parameters_of_markers
         params[f'{options.namespace}/{MARKERS_NODE}'] = {

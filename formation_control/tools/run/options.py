@@ -273,10 +273,14 @@ def node_parameters(options: RunOptions, scn: Scenario) -> NodeParameters:
             for name, values in params.items()}
 
 
-def prepare(options: RunOptions) -> tuple[Scenario, NodeParameters]:
-    """Check everything the run needs; return its scenario and its nodes' parameters."""
+def prepare(options: RunOptions, starting: bool = True) -> tuple[Scenario, NodeParameters]:
+    """Check everything the run needs; return its scenario and its nodes' parameters.
+
+    ``starting``: the processes are to be started here and now, so their number is checked
+    against what this machine can start (``params`` only writes their parameters).
+    """
     scn = run_scenario(options)
-    if not options.single_process:     # plant, leader, the followers and a recorder
+    if starting and not options.single_process:    # plant, leader, followers, recorder
         processes = 2 + len(scn.followers) + (options.record is not None)
         limits.check_processes(processes, len(scn.followers))
     if options.faults is not None:
