@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from typing import Any
 
 from formation_control.core.config import ConfigError
-from formation_control.ros.names import EXIT_CONFIG, EXIT_INTERRUPTED, STORAGES
+from formation_control.ros.names import EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, STORAGES
 from formation_control.ros.session import split_ros_args
 from formation_control.ros.share import default_config
 from formation_control.tools import scenario, study
@@ -72,6 +73,12 @@ def cmd_graph(args: argparse.Namespace) -> int:
     return graph.check(args)
 
 
+def cmd_bag_reindex(args: argparse.Namespace) -> int:
+    """Rebuild a bag's index and metadata from its data files (see bag.reindex)."""
+    from formation_control.bag import reindex
+    return reindex.command(args)
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     """Write the ROS 2 params file of a scenario (see tools.params_file)."""
     from formation_control.tools import params_file
@@ -113,6 +120,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', required=True, help='output directory')
     p.set_defaults(func=study.report)
 
+    p = sub.add_parser('bag', help='bags: reindex (readable again after a crash)')
+    bag_sub = p.add_subparsers(dest='bag_command', required=True)
+    p = bag_sub.add_parser('reindex', help='rebuild a bag\'s index and metadata.yaml from its '
+                           'data files (the original is kept as BAG.orig)')
+    p.add_argument('bag', help='bag directory')
+    p.set_defaults(func=cmd_bag_reindex)
+
     _add_ros_commands(sub)
     return parser
 
@@ -147,6 +161,12 @@ def _add_ros_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_params)
 
 
+def _one_line_warning(message: Warning | str, category: type[Warning], filename: str,
+                      lineno: int, line: str | None = None) -> str:
+    """Format a warning as one line, without the source line (the user reads it)."""
+    return f'formation-control: warning: {message}\n'
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``formation-control`` console script."""
     parser = build_parser()
@@ -155,11 +175,16 @@ def main(argv: list[str] | None = None) -> int:
     if ros_args and args.command not in ROS_ARGS_COMMANDS:
         parser.error(f'--ros-args is only accepted by {", ".join(ROS_ARGS_COMMANDS)}')
     args.ros_args = ros_args
+    warnings.formatwarning = _one_line_warning
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
-        print(f'formation-control: config error: {exc}', file=sys.stderr)
+        what = 'bad bag' if type(exc).__name__ == 'BagError' else 'config error'
+        print(f'formation-control: {what}: {exc}', file=sys.stderr)
         return EXIT_CONFIG
+    except OSError as exc:      # a full disk, a file-size limit, an unwritable --out
+        print(f'formation-control: error: {exc}', file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print('formation-control: interrupted', file=sys.stderr)
         return EXIT_INTERRUPTED

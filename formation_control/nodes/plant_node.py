@@ -25,6 +25,7 @@ the followers no longer waited for (WARN).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import sys
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -43,26 +45,28 @@ from formation_control.core import config, engine, model
 from formation_control.core.angles import wrap, yaw_to_quaternion
 from formation_control.core.inputs import Dropped, check_input
 from formation_control.core.params import Scenario
-from formation_control.ros import codec, domain, health, lockstep, parameters, runtime
+from formation_control.ros import (
+    codec,
+    domain,
+    health,
+    lockstep,
+    parameters,
+    plant_graph,
+    runtime,
+)
 from formation_control.ros.names import (
     CLOCK_TOPIC,
     EXIT_DOMAIN_BUSY,
     EXIT_GRAPH_TIMEOUT,
     EXIT_OK,
     EXIT_STALLED,
-    LEADER_NODE,
-    LEADER_TOPIC,
     PLANT_NODE,
-    RECORDER_NODE,
     SCENARIO_TOPIC,
     SUMMARY_PREFIX,
-    follower_fqn,
-    fqn,
     input_publishers,
     period_ns,
     robot_frame,
     robot_topic,
-    run_topics,
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
@@ -72,17 +76,23 @@ from formation_control.ros.qos import clock_qos, scenario_qos
 CHECK_PERIOD_S = 0.02
 
 DURATION = ParamSpec('duration', 0.0, 'simulated time to run [s]; 0: the scenario\'s duration',
-                     config.non_negative)
+                     config.non_negative, read_only=True)
 WAIT_FOR_RECORDER = ParamSpec('wait_for_recorder', False, 'wait for the recorder\'s '
-                              'subscriptions before step 0', config.boolean)
+                              'subscriptions before step 0', config.boolean, read_only=True)
 WAIT_FOR_CLOCK_SUBSCRIBERS = ParamSpec(
     'wait_for_clock_subscribers', [''], 'more nodes (fully qualified names: a monitor, a '
-    'test probe) whose /clock subscription is waited for before step 0', config.string_list)
+    'test probe) whose /clock subscription is waited for before step 0', config.string_list,
+    read_only=True)
 GRAPH_TIMEOUT = ParamSpec('graph_timeout', 60.0, 'wall seconds to wait for the ROS graph '
-                          'before step 0', config.positive)
+                          'before step 0 (may be set while waiting)', config.positive)
 FOLLOWER_TIMEOUT = ParamSpec('follower_timeout', 2.0, 'lockstep: wall seconds after which a '
                              'silent follower is no longer waited for (its last effort is '
-                             'held)', config.positive)
+                             'held; may be set while running)', config.positive)
+#: Parameters that may be set while the plant runs (attributes of the node of that name).
+SETTABLE = {spec.name: spec for spec in (GRAPH_TIMEOUT, FOLLOWER_TIMEOUT)}
+#: Every parameter of the plant (``--help``).
+PARAMETERS = (parameters.SCENARIO, parameters.MODE, DURATION, WAIT_FOR_RECORDER,
+              WAIT_FOR_CLOCK_SUBSCRIBERS, GRAPH_TIMEOUT, FOLLOWER_TIMEOUT)
 
 
 class PlantNode(FormationNode):
@@ -124,7 +134,8 @@ class PlantNode(FormationNode):
         self.timed_out: dict[int, float] = {}    # robot id -> sim time it was given up on
         self._started_wait = time.monotonic()
         self._step_published_at = 0.0
-        self._latencies_ms: list[float] = []    # pose k published -> effort k received
+        # pose k published -> effort k received, of the last 10^4 steps (bounded memory)
+        self._latencies_ms: collections.deque[float] = collections.deque(maxlen=10_000)
         self._run_started = 0.0
         self._tick_timer = None
         self.summary: dict | None = None
@@ -134,100 +145,61 @@ class PlantNode(FormationNode):
         self._vector_encoder = codec.Vector3Encoder()
         # the core compiles its integrator on first use: before the graph, not in step 0
         self._integrate()
-        self._clock_pub = self.stream_publisher(ClockMsg, CLOCK_TOPIC, qos=clock_qos())
-        self._scenario_pub = self.create_publisher(String, SCENARIO_TOPIC, scenario_qos())
+        self._clock_pub = self.stream_publisher(ClockMsg, self.topic(CLOCK_TOPIC),
+                                                qos=clock_qos())
+        self._scenario_pub = self.create_publisher(String, self.topic(SCENARIO_TOPIC),
+                                                   scenario_qos())
         self._flush_publishers.append(self._scenario_pub)
-        self._pose_pubs = [self.stream_publisher(PoseStamped, robot_topic(i, 'pose'))
+        self._pose_pubs = [self.stream_publisher(PoseStamped, self.topic(robot_topic(i, 'pose')))
                            for i in self.ids]
-        self._truth_pubs = [self.stream_publisher(Odometry, robot_topic(i, 'ground_truth'))
+        self._truth_pubs = [self.stream_publisher(Odometry,
+                                                  self.topic(robot_topic(i, 'ground_truth')))
                             for i in self.ids]
         self._disturbance_pubs = [self.stream_publisher(Vector3Stamped,
-                                                        robot_topic(i, 'disturbance'))
+                                                        self.topic(robot_topic(i, 'disturbance')))
                                   for i in self.ids]
-        self.health = health.Health(self, 'plant', self._status)
+        self.health = health.Health(self, 'plant', self._status,
+                                    sim_time=lambda: max(self.k, 0) * self.period)
         self._effort_topics = [robot_topic(rid, 'wheel_effort') for rid in self.ids]
         expected = input_publishers(self.ids)     # another publisher of these: ERROR
         for topic in (*self._effort_topics, SCENARIO_TOPIC):
-            self.health.expect(topic, expected[topic])
+            self.health.expect(self.resolved(topic), self.fleet + expected[topic])
         for index, topic in enumerate(self._effort_topics):
             self.health.watch(topic)
-            self.stream_subscription(JointState, topic,
+            self.stream_subscription(JointState, self.topic(topic),
                                      lambda data, index=index: self._on_effort(index, data))
         # latched: a recorder or a late `ros2 topic echo` still gets the scenario
         self._scenario_pub.publish(String(data=scenario_to_yaml(scn.to_dict())))
         self._check_timer = self.steady_timer(CHECK_PERIOD_S, self._check)
+        self.add_on_set_parameters_callback(
+            lambda params: parameters.verdict(lambda: parameters.check_changes(SETTABLE,
+                                                                               params)))
+        self.add_post_set_parameters_callback(self._apply_parameters)
         shown = self.ids if n <= 10 else '[' + ', '.join(map(str, self.ids[:10])) + ', ...]'
         self.get_logger().info(
             f'{self.mode} plant for {n} followers {shown}, {self.steps} steps of '
             f'{self.period} s; waiting for the graph')
 
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        """Post-set: the new timeouts from the next check on."""
+        for name, value in parameters.check_changes(SETTABLE, params).items():
+            setattr(self, name, value)
+
     # -- graph -----------------------------------------------------------------------------
     def expected_endpoints(self) -> list[tuple[str, str, str]]:
-        """Return the endpoints the run needs: (``'publisher'``/``'subscription'``, topic, node).
-
-        Nodes by fully qualified name. The follower edges are the scenario's: follower i
-        subscribes /robot_j/leader_estimate of each graph neighbour j, and /leader/state
-        only if a_i0 > 0.
-        """
-        scn = self.scn
-        leader, recorder = '/' + LEADER_NODE, '/' + RECORDER_NODE
-        want: list[tuple[str, str, str]] = [
-            ('subscription', CLOCK_TOPIC, leader),
-            ('publisher', LEADER_TOPIC, leader),
-        ]
-        for rid in self.ids:
-            me = follower_fqn(rid)
-            want.append(('subscription', robot_topic(rid, 'pose'), me))
-            # advertised once its effort and estimate publishers have matched their readers
-            want.append(('publisher', robot_topic(rid, 'cmd_vel'), me))
-            want.append(('publisher', robot_topic(rid, 'wheel_effort'), me))
-            want.append(('publisher', robot_topic(rid, 'leader_estimate'), me))
-            for j in scn.neighbours_of(rid):
-                want.append(('subscription', robot_topic(j, 'leader_estimate'), me))
-            if scn.follower(rid).leader_link > 0:
-                want.append(('subscription', LEADER_TOPIC, me))
-        for node in self.clock_subscribers:
-            want.append(('subscription', CLOCK_TOPIC, node))
-        if self.wait_for_recorder:
-            for topic in run_topics(scn):
-                want.append(('subscription', topic, recorder))
-        return want
-
-    def _run_nodes(self) -> list[str]:
-        """Fully qualified names of the run's nodes and of the guests it waits for."""
-        return ['/' + PLANT_NODE, '/' + LEADER_NODE, '/' + RECORDER_NODE,
-                *map(follower_fqn, self.ids), *self.clock_subscribers]
+        """Return the endpoints the run needs (:func:`.plant_graph.expected_endpoints`)."""
+        return plant_graph.expected_endpoints(self)
 
     def missing_endpoints(self) -> list[str]:
-        """Describe the expected endpoints not (yet) in the ROS graph."""
-        seen: dict[tuple[str, str], set[str]] = {}
-        missing = []
-        for kind, topic, node in self.expected_endpoints():
-            key = (kind, topic)
-            if key not in seen:
-                infos = (self.get_subscriptions_info_by_topic(topic) if kind == 'subscription'
-                         else self.get_publishers_info_by_topic(topic))
-                seen[key] = {fqn(info.node_name, info.node_namespace) for info in infos}
-            if node not in seen[key]:
-                missing.append(f'{kind} of node {node!r} on {topic}')
-        # the leader's reliable /clock reader (not its best-effort ones) says it has matched
-        leader = '/' + LEADER_NODE
-        if not missing and self.wait_for_leader_match and self.readers_present(
-                CLOCK_TOPIC, [leader], reliable=True):
-            missing.append(f'reliable subscription of node {leader!r} on {CLOCK_TOPIC}')
-        if not missing:
-            pubs = [self._clock_pub, *self._pose_pubs]
-            if self.wait_for_recorder:
-                pubs += [*self._truth_pubs, *self._disturbance_pubs]
-            missing += [f'{pub.topic_name}: {n} reader(s) not matched yet'
-                        for pub in pubs if (n := self.unmatched(pub))]
-        return missing
+        """Describe what keeps step 0 back (:func:`.plant_graph.missing_endpoints`)."""
+        return plant_graph.missing_endpoints(self)
 
     def _check(self) -> None:
         now = time.monotonic()
         if self.k < 0 and self._tick_timer is None:
             missing = self.missing_endpoints()
-            foreign = (domain.foreign_nodes(self, self._run_nodes(), self.allowed_nodes)
+            foreign = (domain.foreign_nodes(self, plant_graph.run_nodes(self), self.allowed_nodes,
+                                            self.fleet)
                        if '*' not in self.allowed_nodes and not missing else [])
             if foreign:
                 self.get_logger().error(domain.busy_message(self.context.get_domain_id(), foreign))
@@ -339,7 +311,7 @@ class PlantNode(FormationNode):
             return
         # gone: its wheel_effort publisher has left the graph (the process exited)
         gone = sorted(n for n in self._awaited
-                      if self.count_publishers(self._effort_topics[n]) == 0)
+                      if self.count_publishers(self.resolved(self._effort_topics[n])) == 0)
         silent = (sorted(self._awaited - set(gone))
                   if now - self._step_published_at >= self.follower_timeout else [])
         for n in gone + silent:
@@ -441,6 +413,9 @@ class PlantNode(FormationNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the plant node; return its exit status."""
+    if runtime.printed_usage(args, lambda: parameters.usage('plant_node', PLANT_NODE, __doc__,
+                                                            PARAMETERS)):
+        return 0
     model.use_kernel('compiled')    # compiled (or loaded from cache) before the first step
     return runtime.run_node(PlantNode, args, PLANT_NODE)
 

@@ -59,9 +59,11 @@ def allocation_lock(domain_id: int) -> Path:
     return Path(tempfile.gettempdir()) / f'formation_control_dds_domain_{domain_id}.lock'
 
 
-def run_lock(domain_id: int) -> Path:
-    """Lock file held by the run on a domain (it holds the run's pid)."""
-    return Path(tempfile.gettempdir()) / f'formation_control_run_domain_{domain_id}.lock'
+def run_lock(domain_id: int, namespace: str = '') -> Path:
+    """Lock file held by the run on a domain and fleet namespace (it holds the run's pid)."""
+    fleet = namespace.strip('/').replace('/', '_')
+    return (Path(tempfile.gettempdir())
+            / f'formation_control_run_domain_{domain_id}{"_" + fleet if fleet else ""}.lock')
 
 
 def try_lock(path: Path) -> int | None:
@@ -97,8 +99,8 @@ class Claim:
         self.fds.clear()
 
 
-def _claim_run_lock(domain_id: int) -> int | None:
-    path = run_lock(domain_id)
+def _claim_run_lock(domain_id: int, namespace: str = '') -> int | None:
+    path = run_lock(domain_id, namespace)
     fd = try_lock(path)
     if fd is not None:
         os.ftruncate(fd, 0)
@@ -126,8 +128,10 @@ def _environment(env: Mapping[str, str]) -> Iterator[None]:
 
 
 def nodes_on(domain_id: int, env: Mapping[str, str], wait_s: float = DISCOVERY_WAIT_S,
-             allowed: Sequence[str] = ()) -> list[str]:
+             allowed: Sequence[str] = (), namespace: str = '') -> list[str]:
     """Fully qualified names of the ROS nodes on ``domain_id`` (but ``allowed``), sorted.
+
+    ``namespace``: a fleet's; only nodes under it count (other fleets may share a domain).
 
     A node of this process's own (its own context, ``env``'s discovery settings) watches
     the graph for ``wait_s``; it is not counted.
@@ -149,7 +153,8 @@ def nodes_on(domain_id: int, env: Mapping[str, str], wait_s: float = DISCOVERY_W
                 while time.monotonic() < end:
                     for name, namespace in node.get_node_names_and_namespaces():
                         full = f'{namespace.rstrip("/")}/{name}'
-                        if name != me and full not in allowed:
+                        if (name != me and full not in allowed
+                                and full.startswith(namespace + '/')):
                             found.add(full)
                     time.sleep(0.05)       # the graph cache fills from DDS threads
                 return sorted(found)
@@ -167,16 +172,16 @@ def busy_message(domain_id: int, nodes: Sequence[str]) -> str:
             'give another --domain-id (or none: a free one is picked)')
 
 
-def foreign_nodes(node: Any, expected: Sequence[str], allowed: Sequence[str] = ()
-                  ) -> list[str]:
-    """Nodes on ``node``'s graph that are neither ``expected`` nor ``allowed``, sorted."""
+def foreign_nodes(node: Any, expected: Sequence[str], allowed: Sequence[str] = (),
+                  namespace: str = '') -> list[str]:
+    """Nodes on ``node``'s graph (under ``namespace``) neither ``expected`` nor ``allowed``."""
     known = {*expected, *allowed}
-    return sorted({f'{ns.rstrip("/")}/{name}' for name, ns in
-                   node.get_node_names_and_namespaces()} - known)
+    found = {f'{ns.rstrip("/")}/{name}' for name, ns in node.get_node_names_and_namespaces()}
+    return sorted(n for n in found - known if n.startswith(namespace + '/'))
 
 
 def claim(domain_id: int | None, env: Mapping[str, str], allowed: Sequence[str] = (),
-          wait_s: float = DISCOVERY_WAIT_S) -> Claim:
+          wait_s: float = DISCOVERY_WAIT_S, namespace: str = '') -> Claim:
     """Claim the domain of a run: ``domain_id`` if given, else a free one of PICK_RANGE.
 
     A given id is refused (DomainBusyError, one line) when another run of ours holds it or other
@@ -185,13 +190,13 @@ def claim(domain_id: int | None, env: Mapping[str, str], allowed: Sequence[str] 
     has no nodes on its graph is taken and allocated.
     """
     if domain_id is not None:
-        fd = _claim_run_lock(domain_id)
+        fd = _claim_run_lock(domain_id, namespace)
         if fd is None:
             raise DomainBusyError(
                 f'ROS_DOMAIN_ID={domain_id} is in use by another formation-control run'
-                f'{_holder(run_lock(domain_id))}; give another --domain-id (or none: a free '
-                'one is picked)')
-        found = nodes_on(domain_id, env, wait_s, allowed)
+                f'{_holder(run_lock(domain_id, namespace))}; give another --domain-id (or '
+                'none: a free one is picked)')
+        found = nodes_on(domain_id, env, wait_s, allowed, namespace)
         if found:
             os.close(fd)
             raise DomainBusyError(busy_message(domain_id, found))
@@ -204,11 +209,11 @@ def claim(domain_id: int | None, env: Mapping[str, str], allowed: Sequence[str] 
         allocated = try_lock(allocation_lock(candidate))
         if allocated is None:
             continue
-        fd = _claim_run_lock(candidate)
+        fd = _claim_run_lock(candidate, namespace)
         if fd is None:
             os.close(allocated)
             continue
-        if nodes_on(candidate, env, wait_s, allowed):
+        if nodes_on(candidate, env, wait_s, allowed, namespace):
             os.close(fd)
             os.close(allocated)
             continue

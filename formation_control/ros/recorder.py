@@ -19,10 +19,11 @@ import the tools (the tools start the nodes).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from formation_control.bag import BagWriter
+from formation_control.bag.writer import BagWriteError
 from formation_control.ros.interfaces import ensure_message_type, message_class
 from formation_control.ros.node import FormationNode
 from formation_control.ros.qos import bag_qos, subscription_qos
@@ -41,13 +42,16 @@ class TopicRecorder:
 
     ``topics``: the topics to record (None: every topic but hidden ones, unless
     ``include_hidden``). ``on_message(topic)`` is called for every message written (health
-    counters), ``on_subscribe(text)`` once per topic subscribed (a log line).
+    counters), ``on_subscribe(text)`` once per topic subscribed (a log line). ``bag_names``:
+    the name a (fully qualified) topic gets in the bag, when not its own (a namespaced
+    fleet's topics under their names at the root, as a lone run's and the engine's bags).
     """
 
     def __init__(self, node: FormationNode, writer: BagWriter, topics: Sequence[str] | None,
                  include_hidden: bool = False,
                  on_message: Callable[[str], None] | None = None,
-                 on_subscribe: Callable[[str], None] | None = None) -> None:
+                 on_subscribe: Callable[[str], None] | None = None,
+                 bag_names: Mapping[str, str] | None = None) -> None:
         """Record into the open ``writer`` through ``node``; look at the graph at once."""
         self.node = node
         self.writer = writer
@@ -55,8 +59,10 @@ class TopicRecorder:
         self.include_hidden = include_hidden
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, str] = {}       # topic -> why it is not recorded
+        self.failure: str | None = None         # why writing stopped (a full disk)
         self._on_message = on_message
         self._on_subscribe = on_subscribe
+        self._bag_names = dict(bag_names or {})
         self._clock = node.get_clock()
         self._timer = None
         self.discover()
@@ -102,7 +108,8 @@ class TopicRecorder:
         try:
             ensure_message_type(msgtype)
             msg_class = message_class(msgtype)
-            connection = self.writer.add_topic(topic, msgtype, [bag_qos(q) for q in offered])
+            connection = self.writer.add_topic(self._bag_names.get(topic, topic), msgtype,
+                                               [bag_qos(q) for q in offered])
         except (ValueError, ImportError, AttributeError) as exc:
             self.skipped[topic] = f'{msgtype}: {exc}'
             self.node.get_logger().error(f'cannot record {topic}: {self.skipped[topic]}')
@@ -113,7 +120,13 @@ class TopicRecorder:
         counted = self._on_message
 
         def record(data: bytes) -> None:
-            write(connection, clock.now().nanoseconds, data)
+            try:
+                write(connection, clock.now().nanoseconds, data)
+            except BagWriteError as exc:      # a full disk: one line, the run goes on
+                if self.failure is None:
+                    self.failure = str(exc)
+                    self.node.get_logger().error(f'recording stopped: {exc}')
+                return
             counts[topic] += 1
             if counted is not None:
                 counted(topic)

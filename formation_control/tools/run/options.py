@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from formation_control.core import config
+from formation_control.core import config, limits
 from formation_control.core.config import ConfigError, parse_yaml
 from formation_control.core.faults import load_faults
 from formation_control.core.params import Scenario, load_scenario
@@ -30,6 +30,7 @@ from formation_control.ros.names import (
     RELIABILITIES,
     STORAGES,
     follower_fqn,
+    normalise_namespace,
 )
 from formation_control.ros.share import default_config
 
@@ -62,10 +63,16 @@ class RunOptions:
     allow_nodes: tuple[str, ...] = ()        # foreign nodes that may share the domain
     params: tuple[tuple[str, str, Any], ...] = ()         # (node, name, value) of --param
     node_prefix: str | None = None           # command before every node's, {name} replaced
+    namespace: str = ''                      # the fleet's namespace ('': the root), /NS
 
     def __post_init__(self) -> None:
         """Check every option that does not need the scenario (ConfigError naming it)."""
         config.choice(self.mode, MODES, '--mode')
+        try:
+            object.__setattr__(self, 'namespace',
+                               normalise_namespace(config.string(self.namespace, '--namespace')))
+        except ValueError as exc:
+            raise ConfigError('--namespace', str(exc)) from None
         config.choice(self.storage, STORAGES, '--storage')
         config.choice(self.executor, EXECUTORS, '--executor')
         config.choice(self.estimate_qos, RELIABILITIES, '--estimate-qos')
@@ -73,11 +80,11 @@ class RunOptions:
             config.positive(self.duration, '--duration')
         if self.domain_id is not None:
             config.integer(self.domain_id, '--domain-id', 0, MAX_DOMAIN_ID)
-        config.positive(self.graph_timeout, '--graph-timeout')
-        for name in ('neighbour_timeout', 'follower_timeout', 'stall_timeout'):
+        for name in ('graph_timeout', 'neighbour_timeout', 'follower_timeout', 'stall_timeout'):
             value = getattr(self, name)
             if value is not None:
                 config.positive(value, f'--{name.replace("_", "-")}')
+                config.number(value, f'--{name.replace("_", "-")}', hi=limits.MAX_TIMEOUT_S)
         if self.leader_silence is not None:
             start, end = self.leader_silence
             if not 0 <= start < end < float('inf'):
@@ -101,7 +108,7 @@ class RunOptions:
             neighbour_timeout=args.neighbour_timeout, follower_timeout=args.follower_timeout,
             stall_timeout=args.stall_timeout, allow_nodes=tuple(args.allow_node),
             params=tuple(parse_param(text) for text in args.param),
-            node_prefix=args.node_prefix)
+            node_prefix=args.node_prefix, namespace=args.namespace or '')
 
     def replace(self, **changes: Any) -> RunOptions:
         """Return a copy with some options changed (checked again)."""
@@ -164,12 +171,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='bag storage (default: %(default)s)')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID of the run; refused when other ROS nodes live '
-                        'on it or another run uses it (default: a free one, locked against '
-                        'concurrent runs)')
+                        'on it (in its namespace) or another run uses it (default: a free '
+                        'one, locked against concurrent runs)')
     parser.add_argument('--allow-node', action='append', default=[], metavar='NODE',
                         help='a node (fully qualified name, e.g. /monitor) that may already '
                         'live on the domain; repeatable (the nodes of plant:'
                         'wait_for_clock_subscribers are allowed too)')
+    parser.add_argument('--namespace', default=None, metavar='NS',
+                        help='run the whole fleet under the namespace NS: its nodes, topics '
+                        'and /clock (NS/clock); /diagnostics stays global (default: none)')
     parser.add_argument('--single-process', action='store_true',
                         help='run all nodes in one process on one executor (for large N)')
     parser.add_argument('--network', action='store_true',
@@ -275,12 +285,20 @@ def node_parameters(options: RunOptions, scn: Scenario) -> NodeParameters:
         if key not in params:
             raise ConfigError('--param', f'node {key} is not started in this run')
         params[key][name] = value
-    return {name: {'ros__parameters': values} for name, values in params.items()}
+    return {options.namespace + name: {'ros__parameters': values}
+            for name, values in params.items()}
 
 
-def prepare(options: RunOptions) -> tuple[Scenario, NodeParameters]:
-    """Check everything the run needs; return its scenario and its nodes' parameters."""
+def prepare(options: RunOptions, starting: bool = True) -> tuple[Scenario, NodeParameters]:
+    """Check everything the run needs; return its scenario and its nodes' parameters.
+
+    ``starting``: the processes are to be started here and now, so their number is checked
+    against what this machine can start (``params`` only writes their parameters).
+    """
     scn = run_scenario(options)
+    if starting and not options.single_process:    # plant, leader, followers, recorder
+        processes = 2 + len(scn.followers) + (options.record is not None)
+        limits.check_processes(processes, len(scn.followers))
     if options.faults is not None:
         load_faults(options.faults, scn)
     return scn, node_parameters(options, scn)
