@@ -23,12 +23,13 @@ from formation_control.core.params import gain_values, load_scenario
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / 'config' / 'paper.yaml'
 SCN = load_scenario(PAPER)
-TUNABLE = {'neighbour_timeout', 'stale_after', 'cutoff_after', 'future_tolerance'}
+TUNABLE = {'neighbour_timeout', 'stale_after', 'cutoff_after', 'future_tolerance',
+           'stall_timeout'}
 
 #: Parameters each node lets be set while it runs (rclpy's own use_sim_time included).
 SETTABLE = {
     'plant': {'use_sim_time', 'graph_timeout', 'follower_timeout'},
-    'leader': {'use_sim_time', 'silent_from', 'silent_until'},
+    'leader': {'use_sim_time', 'silent_from', 'silent_until', 'stall_timeout', 'clock_jump_max'},
     'markers': {'use_sim_time', 'publish_rate'},
     'recorder': {'use_sim_time'},
     'follower': {'use_sim_time', *TUNABLE, *gain_values(SCN)},

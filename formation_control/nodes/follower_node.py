@@ -155,7 +155,7 @@ class FollowerNode(FormationNode):
         self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
         self.stream_subscription(PoseStamped, own('pose'), self.on_pose)
-        fleet, expected = self.fleet, input_publishers([rid, *self.neighbour_ids])   # another one: ERROR
+        fleet, expected = self.fleet, input_publishers([rid, *self.neighbour_ids])
         for topic in [self.pose_topic, *map(estimate_topic, self.neighbour_ids),
                       *([LEADER_TOPIC] if self.linked else [])]:
             self.health.expect(self.resolved(topic), fleet + expected[topic])
