@@ -63,7 +63,7 @@ SYSTEM_PROCESS = 'system'
 
 def allowed_nodes(options: RunOptions, parameters: dict) -> list[str]:
     """Foreign nodes that may live on the run's domain: --allow-node, the plant's guests."""
-    plant = parameters.get('/plant', {}).get('ros__parameters', {})
+    plant = parameters.get(f'{options.namespace}/plant', {}).get('ros__parameters', {})
     guests = plant.get('wait_for_clock_subscribers') or []
     return [*options.allow_nodes, *(n for n in guests if isinstance(n, str) and n)]
 
@@ -198,7 +198,8 @@ def run(options: RunOptions) -> int:
     log_dir = _log_dir(options)
     allowed = allowed_nodes(options, parameters)
     # the plant looks again before step 0: a node may take seconds to be discovered
-    parameters['/plant']['ros__parameters']['allowed_nodes'] = allowed or ['']
+    parameters[f'{options.namespace}/plant']['ros__parameters']['allowed_nodes'] = \
+        allowed or ['']
     try:
         claim = domain.claim(options.domain_id,
                              run_environment(0, options.network, log_dir / 'ros'), allowed,
