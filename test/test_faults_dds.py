@@ -164,10 +164,11 @@ class Probe:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       latched)
-        # transient local, as the plant offers it: a late match still gets the first steps
+        # volatile, as the plant offers it; the plant waits until it has matched this
+        # reader (wait_for_clock_subscribers) before step 0
         self.node.create_subscription(Clock, '/clock', self._on_clock, QoSProfile(
             depth=100, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            durability=DurabilityPolicy.VOLATILE))
 
     def _on_clock(self, msg: Any) -> None:
         self.clock_s = max(self.clock_s, msg.clock.sec + msg.clock.nanosec * 1e-9)
@@ -287,6 +288,10 @@ def test_follower_killed_mid_lockstep_run(tmp_path: Path, shm_leftovers: set[Pat
     check_killed_run(proc, log, pid, run, killed_at, 0.1)
     # the plant gave up on it; so did its neighbours (and said so)
     assert 'followers no longer waited for: [3]' in log
+    # and the orchestrator says what each follower left out (from their summaries)
+    for rid in (1, 2):
+        assert re.search(rf'follower_{rid} left out of the consensus \(steps\): '
+                         r'/robot_3/leader_estimate \d+', log), log
     for rid in (1, 2):
         err = (tmp_path / 'rec' / 'logs' / f'follower_{rid}.err').read_text()
         assert re.search(r'nothing from 3 for 1\.0 s; going on without', err), err

@@ -9,10 +9,9 @@ The node only moves messages: each input is decoded and handed to the follower's
 (:class:`~formation_control.core.inbox.Inbox`: validation, holding, which message step k
 uses, staleness, information age; the engine uses the same rules), each step's inputs go
 to the core :class:`~formation_control.core.follower.Follower`, its outputs are encoded
-and published. What is left here is wall-clock time: in lockstep, a neighbour (or the
-leader) silent for ``neighbour_timeout`` wall seconds is given up on (left out of the
-consensus until it is heard again); in realtime, each pose is stepped at once, and a step
-that ends over a period after its pose arrived (a missed deadline) counts as an overrun.
+and published. Left here: wall-clock time and the graph (cmd_vel advertised once matched,
+the lockstep waiting of :class:`~formation_control.ros.lockstep.Waiter`, the stall exit);
+in realtime a step that ends over a period after its pose arrived is an overrun.
 
 With a fault file (parameter ``faults``, :mod:`formation_control.core.faults`) the inputs
 go through the fault model first. The gains (``gains.<section>.<name>``) may be set while it
@@ -34,18 +33,22 @@ from sensor_msgs.msg import JointState
 
 from formation_control.core import config, faults, inbox, model
 from formation_control.core.config import ConfigError
-from formation_control.core.follower import Follower
+from formation_control.core.follower import Follower, warm_up
 from formation_control.core.inputs import Accepted, Dropped, Incoming
 from formation_control.core.params import Scenario, gain_values, with_overrides
-from formation_control.ros import codec, health, parameters, runtime
+from formation_control.ros import codec, health, lockstep, parameters, runtime
 from formation_control.ros.names import (
     FOLLOWER_NODE,
+    FOLLOWER_SUMMARY_PREFIX,
     FRAME_ID,
     LEADER_CHILD_FRAME,
     LEADER_TOPIC,
+    PLANT_NODE,
     body_frame,
     estimate_topic,
+    follower_fqn,
     follower_namespace,
+    input_publishers,
     period_ns,
     robot_frame,
     robot_id_of_namespace,
@@ -54,7 +57,7 @@ from formation_control.ros.names import (
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import estimate_qos
+from formation_control.ros.qos import estimate_input_qos, estimate_qos
 
 #: How often the lockstep timeouts are checked [s] (wall).
 CHECK_PERIOD_S = 0.1
@@ -71,6 +74,7 @@ TUNABLE = {spec.name: spec for spec in (
               'itself cut off (WARN)', config.positive),
     ParamSpec('future_tolerance', 1.0, 'sim seconds a stamp may be ahead of the node\'s sim '
               'time (later: dropped as future_stamp)', config.positive),
+    lockstep.stall_timeout('the follower ends (the plant or every input gone)'),
 )}
 FAULTS = ParamSpec('faults', '', 'fault injection: network fault file applied to what this '
                    'follower receives (formation_control.core.faults); empty: none',
@@ -89,23 +93,6 @@ LEADER_LINK = ParamSpec('leader_link', 0.0, 'weight a_i0 of the link to the lead
 #: Every parameter of the follower but the gains (``--help``).
 PARAMETERS = (parameters.SCENARIO, parameters.MODE, ROBOT_ID, NEIGHBOUR_IDS, LEADER_LINK,
               *TUNABLE.values(), FAULTS, RELIABILITY, CRASH_AT_STEP)
-
-
-def warm_up(scn: Scenario, robot_id: int) -> None:
-    """Run two steps of a throwaway ``Follower`` before joining the graph.
-
-    The core compiles some loops (numba) on first use; compiling during step 1 of the run
-    would look like a silent follower to its neighbours and to the plant.
-    """
-    follower = Follower(scn, robot_id)
-    pose = np.array(scn.follower(robot_id).initial_pose, dtype=float)
-    leader = np.zeros(5) if follower.linked else None
-    for k in range(2):
-        follower.step(k, pose, leader, {})
-
-
-def _source_name(source: int) -> str:
-    return 'leader' if source == faults.LEADER else str(source)
 
 
 class FollowerNode(FormationNode):
@@ -135,7 +122,6 @@ class FollowerNode(FormationNode):
         self.inbox = inbox.Inbox(model, self.robot_id, self.neighbour_ids, self.linked,
                                  self.period, self.mode == 'lockstep', FRAME_ID,
                                  LEADER_CHILD_FRAME, self.stale_after)
-        self._pose_arrived = time.monotonic()
         self.step_gaps = 0
         self.overruns = 0
         self._step_ms_max = 0.0
@@ -143,6 +129,14 @@ class FollowerNode(FormationNode):
         self._steps_done = 0
         self.gain_updates = 0
         self._degraded: tuple = ()
+        self.ready = False                   # matched on every edge; cmd_vel advertised
+        self._cmd_pub: Any = None
+        self._summarised = False
+        self.waiter = lockstep.Waiter(self, self.inbox, self._step,
+                                      lambda s: self.resolved(self._topic(s)))
+        self._inputs = lockstep.HeldInputs(self, {
+            source: link.fates.faults.wall_delay_s for source, link in self.inbox.links()
+            if link.fates.faults.wall_delay_s > 0}, self._offer)
 
         rid = self.robot_id
         self._effort_encoder = codec.WheelEffortEncoder()
@@ -150,17 +144,23 @@ class FollowerNode(FormationNode):
         self._state_encoder = codec.OdometryEncoder(robot_frame(rid))
         self._twist_encoder = codec.TwistEncoder(body_frame(rid))
         self._vector_encoder = codec.Vector3Encoder()
-        qos = estimate_qos(reliability)
+        qos = estimate_input_qos(reliability)
         own = partial(self.robot_topic, rid)
         self._effort_pub = self.stream_publisher(JointState, own('wheel_effort'))
-        self._estimate_pub = self.stream_publisher(Odometry, own('leader_estimate'), qos=qos)
-        self._cmd_pub = self.stream_publisher(TwistStamped, own('cmd_vel'))
+        self._estimate_pub = self.stream_publisher(Odometry, own('leader_estimate'),
+                                                   qos=estimate_qos(reliability))
         self._state_pub = self.stream_publisher(Odometry, own('state_estimate'))
         self._disturbance_pub = self.stream_publisher(Vector3Stamped, own('disturbance_estimate'))
         self.pose_topic = robot_topic(rid, 'pose')
         self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
         self.stream_subscription(PoseStamped, own('pose'), self.on_pose)
+        fleet, expected = self.fleet, input_publishers([rid, *self.neighbour_ids])
+        for topic in [self.pose_topic, *map(estimate_topic, self.neighbour_ids),
+                      *([LEADER_TOPIC] if self.linked else [])]:
+            self.health.expect(self.resolved(topic), fleet + expected[topic])
+        self._readers = [(self._effort_pub, [f'{fleet}/{PLANT_NODE}']), (self._estimate_pub, [
+            fleet + follower_fqn(j) for j in scn.robot_ids if rid in scn.neighbours_of(j)])]
         if self.linked:
             self.health.watch(LEADER_TOPIC)
             self.stream_subscription(Odometry, self.topic(LEADER_TOPIC), self.on_leader)
@@ -168,8 +168,8 @@ class FollowerNode(FormationNode):
             self.health.watch(estimate_topic(j))
             self.stream_subscription(Odometry, self.topic(estimate_topic(j)),
                                      lambda msg, j=j: self.on_neighbour(j, msg), qos=qos)
-        if self.mode == 'lockstep':
-            self.steady_timer(CHECK_PERIOD_S, self._check_silent)
+        self.when_matched(self._readers, self._start)
+        self.steady_timer(CHECK_PERIOD_S, self._check_progress)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         active = ' with network faults' if model.active else ''
@@ -220,6 +220,13 @@ class FollowerNode(FormationNode):
                                    + ', '.join(f'{k}={v}' for k, v in changes.items()))
         return scn, robot_id, neighbour_ids
 
+    def _start(self) -> None:
+        """Advertise cmd_vel, the plant's sign: every reader of this follower is matched."""
+        self.ready = True
+        self._cmd_pub = self.stream_publisher(TwistStamped,
+                                              self.robot_topic(self.robot_id, 'cmd_vel'))
+        self.get_logger().info('matched on every edge; cmd_vel advertised')
+
     @property
     def step_index(self) -> int:
         """Last step computed (-1 before step 0)."""
@@ -254,9 +261,7 @@ class FollowerNode(FormationNode):
         if self.mode == 'realtime':
             self._realtime_step(verdict.step, verdict.values)
             return
-        if verdict.step == self.step_index + 1:
-            self._pose_arrived = time.monotonic()
-        self._lockstep_steps()
+        self.waiter.pose(verdict.step)
 
     def _offer(self, source: int, topic: str, data: bytes) -> None:
         """Hand a leader state or neighbour estimate to the inbox; step if it completes one."""
@@ -266,45 +271,27 @@ class FollowerNode(FormationNode):
                                    self._future_steps())
         if not self._counted(topic, verdict):
             return
-        if self.inbox.heard_again(source):
+        if self.waiter.heard_again(source):
             what = 'the leader' if source == faults.LEADER else f'neighbour {source}'
             self.get_logger().warn(f'{what} is back at step {verdict.step}')
         if self.mode == 'lockstep':
-            self._lockstep_steps()
+            self.waiter.run()
 
     def on_leader(self, data: bytes) -> None:
         """Take a serialised /leader/state (linked followers only)."""
-        self._offer(faults.LEADER, LEADER_TOPIC, data)
+        self._inputs.receive(faults.LEADER, LEADER_TOPIC, data)
 
     def on_neighbour(self, j: int, data: bytes) -> None:
         """Take a serialised /robot_j/leader_estimate of graph neighbour j."""
-        self._offer(j, estimate_topic(j), data)
+        self._inputs.receive(j, estimate_topic(j), data)
 
     # -- lockstep -----------------------------------------------------------------------------
-    def _lockstep_steps(self) -> None:
-        while True:
-            k = self.step_index + 1
-            selection = self.inbox.lockstep_inputs(k)
-            if selection is None or selection.awaited:
-                return
-            self._step(k, selection)
-            if k + 1 in self.inbox.poses:
-                self._pose_arrived = time.monotonic()
-
-    def _check_silent(self) -> None:
-        if time.monotonic() - self._pose_arrived < self.neighbour_timeout:
-            return
-        k = self.step_index + 1
-        selection = self.inbox.lockstep_inputs(k)
-        if selection is None or not selection.awaited:
-            return
-        self.inbox.give_up(selection.awaited)
-        self.get_logger().error(
-            f'step {k}: nothing from {", ".join(map(_source_name, selection.awaited))} for '
-            f'{self.neighbour_timeout} s; going on without (left out of the consensus until '
-            'heard again)')
-        self._publish_if_changed()
-        self._lockstep_steps()
+    def _check_progress(self) -> None:
+        """Give up on awaited sources that are gone or silent; end a stalled run."""
+        if self.mode == 'lockstep' and self.waiter.check(self.neighbour_timeout):
+            self._publish_if_changed()
+        self.check_stall(self.stall_timeout, f'no step after step {self.step_index} (no '
+                         'pose from the plant)')
 
     # -- realtime -----------------------------------------------------------------------------
     def _realtime_step(self, k: int, pose: np.ndarray) -> None:
@@ -321,6 +308,7 @@ class FollowerNode(FormationNode):
             raise RuntimeError(f'follower {self.robot_id}: crash_at_step={k} (an injected '
                                'crash, a test hook)')
         started = time.perf_counter()
+        self.progressed()
         ages = self.inbox.commit(k, selection)
         out = self.follower.step(k, selection.pose, selection.leader,
                                  {j: h.value for j, h in selection.heard.items()},
@@ -330,7 +318,8 @@ class FollowerNode(FormationNode):
         self._effort_pub.publish(self._effort_encoder.encode(t_ns, out.effort))
         self._estimate_pub.publish(self._estimate_encoder.encode(t_ns, out.leader_estimate,
                                                                  self.inbox.info_age))
-        self._cmd_pub.publish(self._twist_encoder.encode(t_ns, out.cmd))
+        if self._cmd_pub is not None:
+            self._cmd_pub.publish(self._twist_encoder.encode(t_ns, out.cmd))
         self._state_pub.publish(self._state_encoder.encode(t_ns, out.state_estimate))
         self._disturbance_pub.publish(self._vector_encoder.encode(t_ns,
                                                                   out.disturbance_estimate))
@@ -384,14 +373,18 @@ class FollowerNode(FormationNode):
         if leader_silent:
             reasons.append('the leader is silent')
         if silent:
-            reasons.append(f'neighbour(s) {silent} silent: left out of the consensus')
+            gone = sorted(j for j in silent if j in self.waiter.gone)
+            reasons.append(f'neighbour(s) {silent} silent: left out of the consensus'
+                           + (f' ({gone} left the graph)' if gone else ''))
         info_age = self.inbox.info_age
         cut_off = info_age > self.cutoff_after
         if cut_off:
             reasons.append(f'cut off from the leader: driving on its prediction '
                            f'({info_age:.2f} s since its estimate was tied to the leader)')
         level = health.WARN if reasons else health.OK
-        if self.step_index < 0:
+        if not self.ready:
+            message = 'waiting for its readers to match'
+        elif self.step_index < 0:
             message = 'waiting for step 0'
         else:
             message = '; '.join(reasons) if reasons else f'ok at step {self.step_index}'
@@ -399,6 +392,7 @@ class FollowerNode(FormationNode):
             ('robot_id', self.robot_id), ('mode', self.mode), ('step', self.step_index),
             ('linked', self.linked), ('neighbours', self.neighbour_ids),
             ('silent_neighbours', silent), ('leader_silent', leader_silent),
+            ('gone', sorted(map(lockstep.source_name, self.waiter.gone))),
             ('cut_off', cut_off), ('leader_info_age_s', info_age),
             ('overruns', self.overruns), ('skipped_steps', self.step_gaps),
             ('step_time_ms_max', self._step_ms_max),
@@ -416,7 +410,13 @@ class FollowerNode(FormationNode):
         return level, message, values
 
     def close(self) -> None:
-        """Log what was dropped, left out or skipped during the run, if anything."""
+        """Log what was dropped, left out or skipped; print the one-line JSON summary."""
+        if not self._summarised:                     # close() may come twice
+            self._summarised = True
+            lockstep.print_summary(FOLLOWER_SUMMARY_PREFIX, {
+                'robot_id': self.robot_id, 'step': self.step_index, 'gone': sorted(map(
+                    lockstep.source_name, self.waiter.gone)), 'left_out': {
+                    self._topic(source): n for source, n in self.inbox.left_out.items() if n}})
         counts: dict[str, Any] = {f'dropped ({cause})': n
                                   for cause, n in self.health.drops.items() if n}
         if self.step_gaps:

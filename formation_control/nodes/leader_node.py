@@ -3,7 +3,16 @@
 On /clock stamped ``t_k`` it publishes /leader/state (nav_msgs/Odometry: x, y, yaw
 quaternion, twist linear.x = v, angular.z = omega) of ``core.leader.leader_state`` at
 ``t = k * control_period``, the same value ``core.engine.leader_message`` feeds the
-engine. Driven by a /clock subscription (not a timer), in both modes.
+engine (a tick more than ``clock_jump_max`` ahead of the last one is dropped as
+``future_stamp`` and counted). Driven by /clock subscriptions (not a timer), in both
+modes: a reliable one (the plant's ticks, none lost) and a best-effort one (a /clock as
+rosbag2's player and rclcpp's ``ClockQoS`` publish it, or a replay); a tick seen twice is
+used once. The
+reliable one is created only once /leader/state has matched every linked follower's
+subscription, and the plant waits for it before step 0, so no state of the run is lost to
+a late match.
+No tick for ``stall_timeout`` wall seconds after the first: one ERROR line, exit status
+EXIT_STALLED.
 
 Fault injection: with ``silent_from`` <= t < ``silent_until`` (sim seconds) it publishes
 nothing, as a leader whose radio went down would; the linked followers then drive on their
@@ -26,17 +35,23 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from formation_control.core import config
 from formation_control.core.config import ConfigError
 from formation_control.core.leader import leader_state
-from formation_control.ros import codec, health, parameters, runtime
+from formation_control.ros import codec, health, lockstep, parameters, runtime
 from formation_control.ros.names import (
     CLOCK_TOPIC,
     LEADER_CHILD_FRAME,
     LEADER_NODE,
     LEADER_TOPIC,
+    PLANT_NODE,
+    follower_fqn,
     period_ns,
     step_of,
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
+from formation_control.ros.qos import STREAM_DEPTH, clock_best_effort_qos
+
+#: How often the matching (before the first tick) and the stall are checked [s] (wall).
+CHECK_PERIOD_S = 0.02
 
 #: Default of ``silent_from`` / ``silent_until``: no silence.
 NEVER = -1.0
@@ -47,9 +62,16 @@ SILENT_FROM = ParamSpec('silent_from', NEVER, 'fault injection: sim second from 
 SILENT_UNTIL = ParamSpec('silent_until', NEVER, 'fault injection: sim second from which it '
                          'publishes again (< 0: never again; may be set while running)',
                          config.number)
-SETTABLE = {spec.name: spec for spec in (SILENT_FROM, SILENT_UNTIL)}
+STALL_TIMEOUT = lockstep.stall_timeout('the leader ends (no /clock tick)')
+CLOCK_JUMP_MAX = ParamSpec('clock_jump_max', 1.0, 'sim seconds a /clock tick may be ahead '
+                           'of the last one (further: dropped as future_stamp, counted)',
+                           config.positive)
+WINDOW = {spec.name: spec for spec in (SILENT_FROM, SILENT_UNTIL)}
+SETTABLE = {spec.name: spec for spec in (SILENT_FROM, SILENT_UNTIL, STALL_TIMEOUT,
+                                         CLOCK_JUMP_MAX)}
 #: Every parameter of the leader (``--help``).
-PARAMETERS = (parameters.SCENARIO, parameters.MODE, SILENT_FROM, SILENT_UNTIL)
+PARAMETERS = (parameters.SCENARIO, parameters.MODE, SILENT_FROM, SILENT_UNTIL, STALL_TIMEOUT,
+              CLOCK_JUMP_MAX)
 
 
 def silence_window(silent_from: float, silent_until: float) -> tuple[float, float] | None:
@@ -81,6 +103,8 @@ class LeaderNode(FormationNode):
         self.period_ns = period_ns(self.period)
         self.window = (self.declare(SILENT_FROM), self.declare(SILENT_UNTIL))
         self.silence = silence_window(*self.window)
+        self.stall_timeout = self.declare(STALL_TIMEOUT)
+        self.clock_jump_max = self.declare(CLOCK_JUMP_MAX)
         self.last_step = -1
         self.published = 0
         self.withheld = 0
@@ -88,11 +112,26 @@ class LeaderNode(FormationNode):
         self._pub = self.stream_publisher(Odometry, self.topic(LEADER_TOPIC))
         self.health = health.Health(self, 'leader', self._status)
         self.health.watch(CLOCK_TOPIC)
-        self.stream_subscription(ClockMsg, self.topic(CLOCK_TOPIC), self._on_clock)
+        fleet = self.fleet
+        self.health.expect(self.resolved(CLOCK_TOPIC), f'{fleet}/{PLANT_NODE}')
+        self._readers = [(self._pub, [fleet + follower_fqn(f.id) for f in scn.followers
+                                      if f.leader_link > 0])]
+        self.ready = False
+        self.when_matched(self._readers, self._start)
+        self.steady_timer(CHECK_PERIOD_S, lambda: self.check_stall(
+            self.stall_timeout, f'no /clock tick after step {self.last_step}'))
+        self.stream_subscription(ClockMsg, self.topic(CLOCK_TOPIC), self._on_clock,
+                                 qos=clock_best_effort_qos(STREAM_DEPTH))
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         if self.silence is not None:
             self.get_logger().warn(f'fault injection: silent {self._describe_window()}')
+
+    def _start(self) -> None:
+        """Subscribe /clock reliably: every linked follower's state reader is matched."""
+        self.ready = True
+        self.stream_subscription(ClockMsg, self.topic(CLOCK_TOPIC), self._on_clock)
+        self.get_logger().info('matched every linked follower; subscribed to /clock (reliable)')
 
     def silent_at(self, t: float) -> bool:
         """Whether the leader withholds its state at sim time ``t``."""
@@ -106,8 +145,13 @@ class LeaderNode(FormationNode):
             return
         k = step_of(t_ns, self.period_ns)
         if k <= self.last_step:
-            return      # a repeat (transient-local history) or a clock that went back
+            return      # a repeat (its two /clock readers) or a clock that went back
+        if self.last_step >= 0 and (k - self.last_step) * self.period > self.clock_jump_max:
+            self.health.drop('future_stamp', CLOCK_TOPIC, f'a jump from step '
+                             f'{self.last_step} to {k}')
+            return
         self.last_step = k
+        self.progressed()
         if self.silent_at(k * self.period):
             self.withheld += 1
             return
@@ -128,10 +172,13 @@ class LeaderNode(FormationNode):
         return parameters.verdict(lambda: self._window_after(params))
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
-        if any(p.name in SETTABLE for p in params):
+        if any(p.name in WINDOW for p in params):
             self.window = self._window_after(params)
             self.silence = silence_window(*self.window)
             self.get_logger().info(f'silence window now {self._describe_window()}')
+        changes = parameters.check_changes(SETTABLE, params)
+        self.stall_timeout = changes.get(STALL_TIMEOUT.name, self.stall_timeout)
+        self.clock_jump_max = changes.get(CLOCK_JUMP_MAX.name, self.clock_jump_max)
 
     def _describe_window(self) -> str:
         if self.silence is None:

@@ -6,14 +6,16 @@ true disturbance, all stamped ``t_k``. Pacing:
 - lockstep: publish step k, wait until every live follower's wheel effort stamped ``t_k``
   has arrived, integrate to k+1 (``core.model.integrate`` with ``wheel_to_body`` of the
   efforts, exactly as ``core.engine.run``), repeat. A follower silent for
-  ``follower_timeout`` wall seconds is no longer waited for (its last effort is held).
+  ``follower_timeout`` wall s, or whose effort publisher left the graph, is no longer
+  waited for (its last effort held); none left, or no step for ``stall_timeout``: EXIT_STALLED.
 - realtime: a wall-clock timer at the control period; each tick integrates with the
   latest effort of each follower (zero-order hold); an effort of step k-1 that has not
   arrived by tick k is a deadline miss.
 
-Before step 0 it waits on the ROS graph until every expected endpoint is there (see
-:meth:`PlantNode.missing_endpoints`), then runs the scenario's steps (or ``duration``) and
-exits 0, printing a one-line JSON summary on stdout.
+Before step 0 it waits on the ROS graph until every expected endpoint is there and its
+step publishers have matched every reader (:meth:`PlantNode.missing_endpoints`; the
+inputs are volatile: matching, not history, keeps step 0), then runs the scenario's
+steps (or ``duration``) and exits 0, printing a one-line JSON summary on stdout.
 
 Efforts are validated by the input validator (:mod:`formation_control.core.inputs`:
 malformed, non-finite, implausible, out of order, far future, stale: dropped and counted by
@@ -43,27 +45,32 @@ from formation_control.core import config, engine, model
 from formation_control.core.angles import wrap, yaw_to_quaternion
 from formation_control.core.inputs import Dropped, check_input
 from formation_control.core.params import Scenario
-from formation_control.ros import codec, health, parameters, runtime
+from formation_control.ros import (
+    codec,
+    domain,
+    health,
+    lockstep,
+    parameters,
+    plant_graph,
+    runtime,
+)
 from formation_control.ros.names import (
     CLOCK_TOPIC,
+    EXIT_DOMAIN_BUSY,
     EXIT_GRAPH_TIMEOUT,
     EXIT_OK,
-    LEADER_NODE,
-    LEADER_TOPIC,
+    EXIT_STALLED,
     PLANT_NODE,
-    RECORDER_NODE,
     SCENARIO_TOPIC,
     SUMMARY_PREFIX,
-    follower_fqn,
-    fqn,
+    input_publishers,
     period_ns,
     robot_frame,
     robot_topic,
-    run_topics,
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import scenario_qos
+from formation_control.ros.qos import clock_qos, scenario_qos
 
 #: How often the graph (before step 0) and the follower timeouts are checked [s].
 CHECK_PERIOD_S = 0.02
@@ -103,6 +110,9 @@ class PlantNode(FormationNode):
         self.clock_subscribers = [n for n in self.declare(WAIT_FOR_CLOCK_SUBSCRIBERS) if n]
         self.graph_timeout = self.declare(GRAPH_TIMEOUT)
         self.follower_timeout = self.declare(FOLLOWER_TIMEOUT)
+        self.stall_timeout = self.declare(lockstep.stall_timeout('the plant ends the run', True))
+        self.wait_for_leader_match = self.declare(lockstep.WAIT_FOR_LEADER_MATCH)
+        self.allowed_nodes = [n for n in self.declare(domain.ALLOWED_NODES) if n]
 
         self.scn: Scenario = scn
         self.ids = scn.robot_ids
@@ -120,6 +130,7 @@ class PlantNode(FormationNode):
         self._awaited: set[int] = set()         # lockstep: live followers without effort k
         self.deadline_misses = [0] * n
         self.dropped = [0] * n
+        self.saturated = [0] * n                # efforts above wheel_torque_max (clipped)
         self.timed_out: dict[int, float] = {}    # robot id -> sim time it was given up on
         self._started_wait = time.monotonic()
         self._step_published_at = 0.0
@@ -134,7 +145,8 @@ class PlantNode(FormationNode):
         self._vector_encoder = codec.Vector3Encoder()
         # the core compiles its integrator on first use: before the graph, not in step 0
         self._integrate()
-        self._clock_pub = self.stream_publisher(ClockMsg, self.topic(CLOCK_TOPIC))
+        self._clock_pub = self.stream_publisher(ClockMsg, self.topic(CLOCK_TOPIC),
+                                                qos=clock_qos())
         self._scenario_pub = self.create_publisher(String, self.topic(SCENARIO_TOPIC),
                                                    scenario_qos())
         self._flush_publishers.append(self._scenario_pub)
@@ -149,6 +161,9 @@ class PlantNode(FormationNode):
         self.health = health.Health(self, 'plant', self._status,
                                     sim_time=lambda: max(self.k, 0) * self.period)
         self._effort_topics = [robot_topic(rid, 'wheel_effort') for rid in self.ids]
+        expected = input_publishers(self.ids)     # another publisher of these: ERROR
+        for topic in (*self._effort_topics, SCENARIO_TOPIC):
+            self.health.expect(self.resolved(topic), self.fleet + expected[topic])
         for index, topic in enumerate(self._effort_topics):
             self.health.watch(topic)
             self.stream_subscription(JointState, self.topic(topic),
@@ -172,56 +187,24 @@ class PlantNode(FormationNode):
 
     # -- graph -----------------------------------------------------------------------------
     def expected_endpoints(self) -> list[tuple[str, str, str]]:
-        """Return the endpoints the run needs: (``'publisher'``/``'subscription'``, topic, node).
-
-        Nodes by fully qualified name (in this plant's fleet), topics as ``names`` has
-        them (resolved in ``missing_endpoints``). The follower edges are the scenario's: follower i
-        subscribes /robot_j/leader_estimate of each graph neighbour j, and /leader/state
-        only if a_i0 > 0.
-        """
-        scn = self.scn
-        fleet = self.fleet
-        leader, recorder = f'{fleet}/{LEADER_NODE}', f'{fleet}/{RECORDER_NODE}'
-        want: list[tuple[str, str, str]] = [
-            ('subscription', CLOCK_TOPIC, leader),
-            ('publisher', LEADER_TOPIC, leader),
-        ]
-        for rid in self.ids:
-            me = fleet + follower_fqn(rid)
-            want.append(('subscription', robot_topic(rid, 'pose'), me))
-            want.append(('publisher', robot_topic(rid, 'wheel_effort'), me))
-            want.append(('publisher', robot_topic(rid, 'leader_estimate'), me))
-            for j in scn.neighbours_of(rid):
-                want.append(('subscription', robot_topic(j, 'leader_estimate'), me))
-            if scn.follower(rid).leader_link > 0:
-                want.append(('subscription', LEADER_TOPIC, me))
-        for node in self.clock_subscribers:
-            want.append(('subscription', CLOCK_TOPIC, node))
-        if self.wait_for_recorder:
-            for topic in run_topics(scn):
-                want.append(('subscription', topic, recorder))
-        return want
+        """Return the endpoints the run needs (:func:`.plant_graph.expected_endpoints`)."""
+        return plant_graph.expected_endpoints(self)
 
     def missing_endpoints(self) -> list[str]:
-        """Describe the expected endpoints not (yet) in the ROS graph."""
-        seen: dict[tuple[str, str], set[str]] = {}
-        missing = []
-        for kind, topic, node in self.expected_endpoints():
-            topic = self.resolved(topic)
-            key = (kind, topic)
-            if key not in seen:
-                infos = (self.get_subscriptions_info_by_topic(topic) if kind == 'subscription'
-                         else self.get_publishers_info_by_topic(topic))
-                seen[key] = {fqn(info.node_name, info.node_namespace) for info in infos}
-            if node not in seen[key]:
-                missing.append(f'{kind} of node {node!r} on {topic}')
-        return missing
+        """Describe what keeps step 0 back (:func:`.plant_graph.missing_endpoints`)."""
+        return plant_graph.missing_endpoints(self)
 
     def _check(self) -> None:
         now = time.monotonic()
         if self.k < 0 and self._tick_timer is None:
             missing = self.missing_endpoints()
-            if not missing:
+            foreign = (domain.foreign_nodes(self, plant_graph.run_nodes(self), self.allowed_nodes,
+                                            self.fleet)
+                       if '*' not in self.allowed_nodes and not missing else [])
+            if foreign:
+                self.get_logger().error(domain.busy_message(self.context.get_domain_id(), foreign))
+                self.exit_code = EXIT_DOMAIN_BUSY
+            elif not missing:
                 self._start(now)
             elif now - self._started_wait > self.graph_timeout:
                 self.get_logger().error(
@@ -231,6 +214,14 @@ class PlantNode(FormationNode):
             return
         if self.mode == 'lockstep' and self.exit_code is None:
             self._check_silent(now)
+            if self.exit_code is None and now - self._step_published_at > self.stall_timeout:
+                self._stop(f'no progress: no step for {self.stall_timeout} s after step '
+                           f'{self.k}')
+
+    def _stop(self, reason: str) -> None:
+        """End the run with an error (summary printed): it cannot go on."""
+        self.get_logger().error(f'{reason}; ending the run at step {self.k} of {self.steps}')
+        self._finish(EXIT_STALLED, reason)
 
     def _start(self, now: float) -> None:
         self.get_logger().info(f'graph complete after {now - self._started_wait:.2f} s; '
@@ -282,6 +273,8 @@ class PlantNode(FormationNode):
             self.health.drop(verdict.cause, topic)
             return
         k, effort = verdict.step, verdict.values
+        if np.any(np.abs(effort) > self.scn.robot.wheel_torque_max):
+            self.saturated[n] += 1   # the motors deliver at most that (model.integrate)
         if k == self.k:
             self._latencies_ms.append(1e3 * (time.monotonic() - self._step_published_at))
         if self.mode == 'realtime':
@@ -303,6 +296,9 @@ class PlantNode(FormationNode):
     def _advance_if_complete(self) -> None:
         if self._awaited:
             return
+        if not any(self.live):
+            self._stop('no follower left (every one gone or silent)')
+            return
         k = self.k
         if k + 1 >= self.steps:
             self._finish()
@@ -311,21 +307,29 @@ class PlantNode(FormationNode):
         self._publish_step(k + 1)
 
     def _check_silent(self, now: float) -> None:
-        if self.k < 0 or now - self._step_published_at < self.follower_timeout:
+        if self.k < 0 or not self._awaited:
             return
-        silent = sorted(self._awaited)
-        if not silent:
-            return
-        for n in silent:
+        # gone: its wheel_effort publisher has left the graph (the process exited)
+        gone = sorted(n for n in self._awaited
+                      if self.count_publishers(self.resolved(self._effort_topics[n])) == 0)
+        silent = (sorted(self._awaited - set(gone))
+                  if now - self._step_published_at >= self.follower_timeout else [])
+        for n in gone + silent:
             self.live[n] = False
             self.timed_out[self.ids[n]] = self.k * self.period
-        self._awaited.clear()
-        self.get_logger().error(
-            f'no wheel effort of step {self.k} from follower(s) '
-            f'{[self.ids[n] for n in silent]} for {self.follower_timeout} s; no longer '
-            'waiting for them (holding their last effort)')
-        self.health.publish()             # at once: it is news for a monitor
-        self._advance_if_complete()
+            self._awaited.discard(n)
+        if gone:
+            self.get_logger().error(
+                f'follower(s) {[self.ids[n] for n in gone]} left the graph (no wheel_effort '
+                f'publisher) at step {self.k}; no longer waiting for them')
+        if silent:
+            self.get_logger().error(
+                f'no wheel effort of step {self.k} from follower(s) '
+                f'{[self.ids[n] for n in silent]} for {self.follower_timeout} s; no longer '
+                'waiting for them (holding their last effort)')
+        if gone or silent:
+            self.health.publish()             # at once: it is news for a monitor
+            self._advance_if_complete()
 
     def _tick(self) -> None:
         if self.exit_code is not None:
@@ -343,9 +347,9 @@ class PlantNode(FormationNode):
         self.truth = self._integrate()
         self._publish_step(k + 1)
 
-    def _finish(self) -> None:
+    def _finish(self, exit_code: int = EXIT_OK, failure: str | None = None) -> None:
         wall = time.monotonic() - self._run_started
-        sim = (self.steps - 1) * self.period
+        sim = (self.steps - 1 if failure is None else max(self.k, 0)) * self.period
         summary = {
             'mode': self.mode,
             'steps': self.steps,
@@ -355,9 +359,13 @@ class PlantNode(FormationNode):
             'robot_ids': self.ids,
             'deadline_misses': dict(zip(map(str, self.ids), self.deadline_misses, strict=True)),
             'dropped_efforts': dict(zip(map(str, self.ids), self.dropped, strict=True)),
+            'saturated_efforts': dict(zip(map(str, self.ids), self.saturated, strict=True)),
             'not_waited_for': [rid for rid, live in zip(self.ids, self.live, strict=True)
                                if not live],
+            'last_step': self.k,
         }
+        if failure is not None:
+            summary['failure'] = failure
         if self._latencies_ms:
             p50, p99 = np.percentile(self._latencies_ms, [50, 99])
             summary['latency_ms'] = {'p50': float(p50), 'p99': float(p99),
@@ -365,15 +373,16 @@ class PlantNode(FormationNode):
         misses = ''
         if self.mode == 'realtime':
             misses = f', deadline misses {summary["deadline_misses"]}'
-        self.get_logger().info(f'done: {self.steps} steps, {sim:.3f} s sim in {wall:.3f} s '
-                               f'wall (real-time factor {sim / max(wall, 1e-9):.3g}){misses}')
+        if failure is None:
+            self.get_logger().info(f'done: {self.steps} steps, {sim:.3f} s sim in {wall:.3f} s '
+                                   f'wall (real-time factor {sim / max(wall, 1e-9):.3g}){misses}')
         sys.stdout.write(SUMMARY_PREFIX + json.dumps(summary, sort_keys=True) + '\n')
         sys.stdout.flush()
         if self._tick_timer is not None:
             self._tick_timer.cancel()
         self._check_timer.cancel()
         self.summary = summary
-        self.exit_code = EXIT_OK
+        self.exit_code = exit_code
 
     def _status(self) -> tuple[bytes, str, list[tuple[str, Any]]]:
         """Level, message and values of the plant's /diagnostics status."""
@@ -385,13 +394,18 @@ class PlantNode(FormationNode):
         level = health.WARN if given_up else health.OK
         state = 'done' if self.exit_code is not None else 'running'
         message = f'{state} at step {self.k} of {self.steps}'
+        failure = (self.summary or {}).get('failure')
+        if failure is not None:
+            level, message = health.ERROR, f'failed at step {self.k}: {failure}'
         if given_up:
             message += f'; no longer waiting for follower(s) {given_up}'
         values: list[tuple[str, Any]] = [
             ('step', self.k), ('steps', self.steps), ('mode', self.mode), ('state', state),
             ('not_waited_for', given_up)]
-        for rid, misses in zip(self.ids, self.deadline_misses, strict=True):
-            values.append((f'deadline_misses:robot_{rid}', misses))
+        for rid, misses, clipped in zip(self.ids, self.deadline_misses, self.saturated,
+                                        strict=True):
+            values += [(f'deadline_misses:robot_{rid}', misses),
+                       (f'saturated_efforts:robot_{rid}', clipped)]
         for rid, t in sorted(self.timed_out.items()):
             values.append((f'given_up_at_s:robot_{rid}', t))
         return level, message, values

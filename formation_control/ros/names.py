@@ -10,6 +10,7 @@ options and node parameters, and the exit statuses of nodes and commands.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -148,6 +149,21 @@ def follower_fqn(robot_id: int) -> str:
     return fqn(FOLLOWER_NODE, follower_namespace(robot_id))
 
 
+def input_publishers(robot_ids: Iterable[int]) -> dict[str, str]:
+    """Every input topic of a run -> the one node (fully qualified) that publishes it.
+
+    Any other publisher of one of these topics is foreign: the nodes report it as an
+    ERROR on /diagnostics, and ``formation-control graph`` lists it.
+    """
+    plant = '/' + PLANT_NODE
+    out = {CLOCK_TOPIC: plant, SCENARIO_TOPIC: plant, LEADER_TOPIC: '/' + LEADER_NODE}
+    for robot_id in robot_ids:
+        out[estimate_topic(robot_id)] = follower_fqn(robot_id)
+        out[robot_topic(robot_id, 'wheel_effort')] = follower_fqn(robot_id)
+        out[robot_topic(robot_id, 'pose')] = plant
+    return out
+
+
 def robot_id_of_namespace(namespace: str) -> int | None:
     """Robot id of a namespace ``[FLEET]/robot_<id>``, else None."""
     match = _NAMESPACE_RE.match(namespace)
@@ -206,8 +222,14 @@ EXIT_FAILED = 1
 EXIT_CONFIG = 2
 #: The plant's ROS graph never became complete.
 EXIT_GRAPH_TIMEOUT = 3
+#: The run could not go on: no follower left, or no progress for ``stall_timeout``.
+EXIT_STALLED = 4
+#: The ROS domain is taken: other ROS nodes live on it, or another run of ours holds it.
+EXIT_DOMAIN_BUSY = 5
 #: Stopped by SIGINT / SIGTERM (a command).
 EXIT_INTERRUPTED = 130
 
 #: Prefix of the plant's one-line JSON summary on stdout (the orchestrator reads it).
 SUMMARY_PREFIX = 'FORMATION_PLANT_SUMMARY '
+#: Prefix of a follower's one-line JSON summary on stdout (what it left out, who was gone).
+FOLLOWER_SUMMARY_PREFIX = 'FORMATION_FOLLOWER_SUMMARY '

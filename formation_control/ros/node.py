@@ -12,15 +12,18 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 
 from formation_control.core.params import Scenario
 from formation_control.ros import names, parameters
-from formation_control.ros.names import GLOBAL_TOPICS, NS_PER_S, fleet_of
+from formation_control.ros.names import EXIT_STALLED, GLOBAL_TOPICS, NS_PER_S, fleet_of, fqn
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import STREAM_DEPTH, stream_qos
+from formation_control.ros.qos import STREAM_DEPTH, compatible, input_qos, stream_qos
+
+#: ``(publisher, nodes)``: the nodes (fully qualified names) expected to read a publisher.
+Reader = tuple[Publisher, list[str]]
 
 
 class FormationNode(Node):
@@ -45,6 +48,7 @@ class FormationNode(Node):
         self.add_pre_set_parameters_callback(parameters.integers_as_doubles(self))
         self.exit_code: int | None = None
         self._flush_publishers: list[Publisher] = []
+        self._progressed: float | None = None   # wall time of the last progress
 
     def destroy_node(self) -> None:
         """Destroy the node (and forget it in :attr:`created`)."""
@@ -115,11 +119,70 @@ class FormationNode(Node):
 
     def stream_subscription(self, msg_type: type, topic: str, callback: Callable[[bytes], None],
                             qos: QoSProfile | None = None) -> Subscription:
-        """Create a raw subscription (the callback gets CDR bytes) with ``stream_qos``."""
+        """Create a raw subscription (the callback gets CDR bytes) with ``input_qos``."""
         return self.create_subscription(msg_type, topic, callback,
-                                        qos or stream_qos(STREAM_DEPTH), raw=True,
+                                        qos or input_qos(STREAM_DEPTH), raw=True,
                                         event_callbacks=SubscriptionEventCallbacks(
                                             use_default_callbacks=False))
+
+    # -- matching (before step 0) ------------------------------------------------------------
+    def readers_present(self, topic: str, nodes: list[str], reliable: bool = False
+                        ) -> list[str]:
+        """Return those of ``nodes`` (fully qualified) without a subscription on ``topic``.
+
+        ``reliable``: only a reliable subscription counts (not rclpy's best-effort
+        TimeSource on /clock).
+        """
+        present = {fqn(info.node_name, info.node_namespace)
+                   for info in self.get_subscriptions_info_by_topic(topic)
+                   if not reliable or info.qos_profile.reliability == ReliabilityPolicy.RELIABLE}
+        return [node for node in nodes if node not in present]
+
+    def unmatched(self, pub: Publisher) -> int:
+        """Readers on the graph that ``pub`` serves (compatible QoS) but has not matched yet.
+
+        A reliable volatile writer delivers a sample to the readers it has matched when it
+        is written; so before step 0 every node waits until this is 0 for its step
+        publishers (after the readers it expects are on the graph).
+        """
+        infos = self.get_subscriptions_info_by_topic(pub.topic_name)
+        wanted = sum(1 for info in infos if compatible(pub.qos_profile, info.qos_profile))
+        return max(0, wanted - pub.get_subscription_count())
+
+    def unmatched_readers(self, readers: list[Reader]) -> list[str]:
+        """Describe what is not matched yet of ``readers`` (publisher, nodes expected)."""
+        missing = []
+        for pub, nodes in readers:
+            absent = self.readers_present(pub.topic_name, nodes)
+            if absent:
+                missing.append(f'{pub.topic_name} not subscribed by {", ".join(absent)}')
+            elif self.unmatched(pub):
+                missing.append(f'{pub.topic_name}: {self.unmatched(pub)} reader(s) not matched')
+        return missing
+
+    def when_matched(self, readers: list[Reader], then: Callable[[], None],
+                     period_s: float = 0.02) -> None:
+        """Call ``then`` once, when every reader of ``readers`` is on the graph and matched."""
+        def check() -> None:
+            if not self.unmatched_readers(readers):
+                timer.cancel()
+                then()
+        timer = self.steady_timer(period_s, check)
+
+    # -- progress -----------------------------------------------------------------------------
+    def progressed(self) -> None:
+        """Note progress (a step, a tick): the stall watch (:meth:`check_stall`) restarts."""
+        self._progressed = time.monotonic()
+
+    def check_stall(self, timeout: float, what: str) -> None:
+        """End the node after ``timeout`` wall seconds without progress (once it has made some).
+
+        One ERROR line (``what`` did not happen), exit status EXIT_STALLED.
+        """
+        if (self._progressed is not None and self.exit_code is None
+                and time.monotonic() - self._progressed > timeout):
+            self.get_logger().error(f'no progress: {what} for {timeout} s; ending the run')
+            self.exit_code = EXIT_STALLED
 
     def steady_timer(self, period_s: float, callback: Callable[[], None]) -> Timer:
         """Create a timer on the steady wall clock (not sim time)."""

@@ -35,13 +35,17 @@ import yaml
 
 from formation_control.core.config import ConfigError, load_yaml_file
 from formation_control.core.params import Scenario
+from formation_control.ros import domain
 from formation_control.ros.names import (
     CLOCK_TOPIC,
     EXECUTOR_ENV,
     EXIT_CONFIG,
+    EXIT_DOMAIN_BUSY,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_OK,
+    EXIT_STALLED,
+    FOLLOWER_SUMMARY_PREFIX,
     NODE_MODULE,
     SUMMARY_PREFIX,
     follower_namespace,
@@ -57,9 +61,11 @@ WORKER_MODULE = 'formation_control.tools.run.orchestrator'
 SYSTEM_PROCESS = 'system'
 
 
-def default_domain_id() -> int:
-    """Return a domain id in 1..101 derived from the pid (concurrent runs rarely collide)."""
-    return 1 + os.getpid() % 101
+def allowed_nodes(options: RunOptions, parameters: dict) -> list[str]:
+    """Foreign nodes that may live on the run's domain: --allow-node, the plant's guests."""
+    plant = parameters.get(f'{options.namespace}/plant', {}).get('ros__parameters', {})
+    guests = plant.get('wait_for_clock_subscribers') or []
+    return [*options.allow_nodes, *(n for n in guests if isinstance(n, str) and n)]
 
 
 def run_environment(domain_id: int, network: bool, ros_log_dir: Path,
@@ -113,16 +119,36 @@ def fleet_remaps(namespace: str) -> list[str]:
     return ['-r', f'{CLOCK_TOPIC}:={namespace}{CLOCK_TOPIC}'] if namespace else []
 
 
-def parse_summary(text: str) -> dict | None:
-    """Return the last plant summary found in ``text`` (a plant's stdout), or None."""
+def parse_summary(text: str, prefix: str = SUMMARY_PREFIX) -> dict | None:
+    """Return the last summary found in ``text`` (a plant's stdout), or None."""
     found = None
     for line in text.splitlines():
-        if line.startswith(SUMMARY_PREFIX):
+        if line.startswith(prefix):
             try:
-                found = json.loads(line[len(SUMMARY_PREFIX):])
+                found = json.loads(line[len(prefix):])
             except json.JSONDecodeError:
                 continue
-    return found
+    return found if isinstance(found, dict) else None
+
+
+def left_out_lines(procs: Sequence[NodeProcess]) -> list[str]:
+    """One line per follower that left a source out of some steps (from its summary)."""
+    lines = []
+    for p in procs:
+        if not p.name.startswith('follower_'):
+            continue
+        try:
+            text = p.stdout_path.read_text(errors='replace')
+        except OSError:
+            continue
+        found = parse_summary(text, FOLLOWER_SUMMARY_PREFIX)
+        left_out = found.get('left_out') if found else None
+        if isinstance(left_out, dict) and left_out:
+            gone = found.get('gone') or []
+            lines.append(f'{p.name} left out of the consensus (steps): '
+                         + ', '.join(f'{topic} {n}' for topic, n in sorted(left_out.items()))
+                         + (f'; gone from the graph: {gone}' if gone else ''))
+    return lines
 
 
 def summary_line(summary: dict) -> str:
@@ -158,13 +184,39 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def run(options: RunOptions) -> int:
-    """Run a scenario over DDS as ``options`` say; return the exit status."""
-    bag_path = options.bag_path
+    """Run a scenario over DDS as ``options`` say; return the exit status.
+
+    The domain is claimed first (:mod:`formation_control.ros.domain`): a given
+    ``--domain-id`` on which other ROS nodes live, or that another run of ours holds, is
+    refused with one line (EXIT_DOMAIN_BUSY); without one a free domain is picked.
+    """
     try:
         scn, parameters = prepare(options)
     except ConfigError as exc:
         log(f'bad configuration: {exc}', sys.stderr)
         return EXIT_CONFIG
+    log_dir = _log_dir(options)
+    allowed = allowed_nodes(options, parameters)
+    # the plant looks again before step 0: a node may take seconds to be discovered
+    parameters[f'{options.namespace}/plant']['ros__parameters']['allowed_nodes'] = \
+        allowed or ['']
+    try:
+        claim = domain.claim(options.domain_id,
+                             run_environment(0, options.network, log_dir / 'ros'), allowed,
+                             namespace=options.namespace)
+    except domain.DomainBusyError as exc:
+        log(f'refused: {exc}', sys.stderr)
+        return EXIT_DOMAIN_BUSY
+    try:
+        return _run(options, scn, parameters, log_dir, claim.domain_id)
+    finally:
+        claim.release()
+
+
+def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
+         domain_id: int) -> int:
+    """Run on a claimed domain."""
+    bag_path = options.bag_path
     if bag_path is not None and bag_path.exists():
         # like `simulate`: a bag of an earlier run is replaced, anything else is kept
         if not (bag_path / 'metadata.yaml').is_file():
@@ -173,9 +225,7 @@ def run(options: RunOptions) -> int:
             return EXIT_CONFIG
         shutil.rmtree(bag_path)
         log(f'replacing the bag of an earlier run in {bag_path}')
-    log_dir = _log_dir(options)
     log_dir.mkdir(parents=True, exist_ok=True)
-    domain_id = options.domain_id if options.domain_id is not None else default_domain_id()
 
     params_file = log_dir / 'params.yaml'
     params_file.write_text(yaml.safe_dump(parameters, sort_keys=False))
@@ -207,11 +257,22 @@ def run(options: RunOptions) -> int:
         failures = supervisor.report(procs)
         if refused is not None:
             log(f'{refused.name} refused its configuration; run stopped', sys.stderr)
+        if plant.returncode == EXIT_DOMAIN_BUSY:
+            log('refused: ' + plant.stderr_tail(1).split(']: ', 1)[-1].strip(), sys.stderr)
+            return EXIT_DOMAIN_BUSY
+        failure = summary.get('failure') if summary is not None else None
+        if failure is not None and interrupt.signal_name is None:
+            log(f'run failed at step {summary.get("last_step")} of {summary["steps"]}: '
+                f'{failure}' + (f'; bag (closed) in {bag_path}' if bag_path is not None
+                                else ''), sys.stderr)
+            return EXIT_STALLED
+        for line in left_out_lines(procs):
+            log(line)
         if summary is not None and interrupt.signal_name is None:
             log(summary_line(summary))
         if bag_path is not None and summary is not None and interrupt.signal_name is None:
             try:
-                _analyse(options, bag_path, summary, domain_id)
+                _analyse(options, bag_path, summary, domain_id, scn)
             except Exception as exc:  # noqa: BLE001 (a run that lost a node may lack data)
                 if not failures:
                     raise
@@ -227,13 +288,23 @@ def run(options: RunOptions) -> int:
     return EXIT_OK
 
 
-def _analyse(options: RunOptions, bag_path: Path, summary: dict, domain_id: int) -> None:
-    """Print the metrics of the recorded run; write metrics.json and the figures."""
+def _analyse(options: RunOptions, bag_path: Path, summary: dict, domain_id: int,
+             scn: Scenario) -> None:
+    """Print the metrics of the recorded run; write metrics.json and the figures.
+
+    The metrics use the scenario the run started with, whatever /formation/scenario
+    messages the bag holds (a foreign publisher may have sent others).
+    """
     from formation_control import analysis, bag
 
     assert options.record is not None
     record_dir = options.record.resolve()
     run_arrays = bag.read_run(bag_path)
+    started_with = yaml.safe_load(bag.scenario_to_yaml(scn.to_dict()))   # as published
+    if run_arrays.scenario != started_with:
+        log('the bag holds a /formation/scenario that is not the run\'s (a foreign '
+            'publisher?); the metrics use the run\'s', sys.stderr)
+        run_arrays.scenario = started_with
     run_arrays.wall_s = float(summary['wall_s'])
     metrics = analysis.metrics(run_arrays)
     print(analysis.summary_text(metrics), end='', flush=True)

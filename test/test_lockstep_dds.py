@@ -1,0 +1,314 @@
+"""Lockstep over DDS under timing faults, and runs that cannot go on (issue 9.1, 9.2).
+
+- exact: a follower stopped (SIGSTOP) again and again during the run only makes the others
+  wait; the run still equals the in-process engine to round-off;
+- no hangs: every follower killed, or the only follower of a one-follower team killed,
+  ends the run with one clear line and a non-zero status, the bag closed and readable.
+  The time from the kill to the orchestrator's exit is measured (printed with ``-s``);
+- isolated: a second run on a domain in use, or a run on a domain where other nodes live,
+  refuses with one line; the first run is as a lone one;
+- foreign inputs: an extra publisher on an input is an ERROR naming it, a /clock jump is
+  refused and counted, and the run is unchanged.
+
+Every run has its own ``ROS_DOMAIN_ID`` and localhost discovery (test_faults_dds's
+helpers); a SIGKILLed process's shared-memory files are removed afterwards.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from builtin_interfaces.msg import Time
+from dds_support import graph_probe
+from test_dds_system import (
+    PAPER,
+    RUN_TIMEOUT_S,
+    TOLERANCE,
+    next_domain_id,
+    output,
+    truth_difference,
+)
+from test_faults_dds import (
+    PROBE_NODE,
+    WAIT_FOR_PROBE,
+    pid_of,
+    probe,
+    run_orchestrator,
+    shm_leftovers,  # noqa: F401 (a fixture)
+    sigkill,
+    values_of,
+)
+
+from formation_control import bag
+from formation_control.core import engine
+from formation_control.core.angles import wrap
+from formation_control.core.params import load_scenario
+from formation_control.ros.names import EXIT_DOMAIN_BUSY, EXIT_STALLED
+
+pytestmark = [pytest.mark.dds, pytest.mark.slow]
+
+SCN = load_scenario(PAPER)
+#: Wall seconds each SIGSTOP lasts: well below the timeouts the run is given.
+STOP_S = 0.4
+#: Timeouts of the stopped run [s]: generous, so that only a fault could make them fire.
+TIMEOUTS = ('--neighbour-timeout', '3', '--follower-timeout', '4')
+
+
+def test_lockstep_equals_the_engine_while_a_follower_is_stopped_again_and_again(
+        tmp_path: Path) -> None:
+    domain_id = next_domain_id()
+    record = tmp_path / 'rec'
+    stopped_at = []
+    with probe(domain_id) as p, run_orchestrator(
+            tmp_path, PAPER, '--duration', '6', '--record', str(record), '--no-figures',
+            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+        pid = pid_of(record / 'logs', 'follower_2', proc)
+        for t in (0.5, 1.5, 2.5, 3.5, 4.5):
+            p.spin_until(lambda t=t: p.clock_s >= t, f'sim time {t} s', proc)
+            os.kill(pid, signal.SIGSTOP)
+            stopped_at.append(p.clock_s)
+            try:
+                time.sleep(STOP_S)         # the fault itself: the process does not run
+            finally:
+                os.kill(pid, signal.SIGCONT)
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        log = output(proc)
+    assert proc.returncode == 0, log
+    assert 'no longer waited for' not in log and 'left out' not in log, log
+    for rid in SCN.robot_ids:
+        err = (record / 'logs' / f'follower_{rid}.err').read_text()
+        assert 'going on without' not in err, err
+    run = bag.read_run(record / 'bag')
+    difference = truth_difference(run, engine.run(SCN, duration=6.0))
+    print(f'\nSIGSTOP {STOP_S} s of follower 2 at sim {stopped_at}: lockstep - engine = '
+          f'{difference:.3g} m')
+    assert difference < TOLERANCE
+
+
+def test_lockstep_equals_the_engine_while_links_are_delayed(tmp_path: Path) -> None:
+    # wall-clock delays only (core/faults.py wall_delay_s): every estimate arrives 20 ms
+    # late, what 1 hears of 2 and of the leader 35 ms late
+    faults_file = tmp_path / 'slow.yaml'
+    faults_file.write_text(yaml.safe_dump({
+        'default': {'wall_delay_s': 0.02},
+        'links': {'2>1': {'wall_delay_s': 0.035}, 'leader>1': {'wall_delay_s': 0.035}}}))
+    record = tmp_path / 'rec'
+    with run_orchestrator(tmp_path, PAPER, '--duration', '3', '--record', str(record),
+                          '--no-figures', '--faults', str(faults_file), *TIMEOUTS) as proc:
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        log = output(proc)
+    assert proc.returncode == 0, log
+    assert 'no longer waited for' not in log and 'left out' not in log, log
+    run = bag.read_run(record / 'bag')
+    summary = json.loads((record / 'metrics.json').read_text())['dds_run']['plant']
+    # the delays were real: a step took at least the 20 ms of an estimate's hop
+    assert summary['wall_s'] > 0.02 * run.steps, summary
+    difference = truth_difference(run, engine.run(SCN, duration=3.0))
+    print(f'\nlinks delayed 20-35 ms (wall): lockstep - engine = {difference:.3g} m, '
+          f'{summary["wall_s"]:.1f} s wall')
+    assert difference < TOLERANCE
+
+
+def one_follower_scenario(path: Path) -> Path:
+    """Write the paper scenario with follower 1 alone (linked to the leader)."""
+    data = yaml.safe_load(PAPER.read_text())
+    data['followers'] = data['followers'][:1]
+    data['graph']['adjacency'] = [[0]]
+    data['scenario']['name'] = 'alone'
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def kill_followers(tmp: Path, leftovers: set[Path], config: Path, ids: list[int]
+                   ) -> tuple[subprocess.Popen, str, float, Path]:
+    """Run ``config``; SIGKILL the followers ``ids`` at sim 1 s; wait for the orchestrator.
+
+    Return it, its output, the wall seconds from the kill to its exit, the bag's path.
+    """
+    domain_id = next_domain_id()
+    record = tmp / 'rec'
+    with probe(domain_id) as p, run_orchestrator(
+            tmp, config, '--duration', '8', '--record', str(record), '--no-figures',
+            *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+        pids = [pid_of(record / 'logs', f'follower_{i}', proc) for i in ids]
+        p.spin_until(lambda: p.clock_s >= 1.0, 'sim time 1 s', proc)
+        killed = time.monotonic()
+        for pid in pids:
+            sigkill(pid, leftovers)
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        exit_s = time.monotonic() - killed
+        log = output(proc)
+    return proc, log, exit_s, record / 'bag'
+
+
+def check_stalled(proc: subprocess.Popen, log: str, exit_s: float, bag_path: Path) -> None:
+    """Check that the run ended soon with one clear line, non-zero, its bag closed."""
+    assert proc.returncode == EXIT_STALLED, log
+    lines = [line for line in log.splitlines() if 'run failed at step' in line]
+    assert len(lines) == 1 and 'no follower left' in lines[0], log
+    assert f'bag (closed) in {bag_path}' in lines[0], log
+    assert 'Traceback' not in log, log
+    run = bag.read_run(bag_path)                   # closed: readable
+    assert 1.0 <= run.t[-1] < 8.0
+    # the plant's follower_timeout (2 s) plus wind-down
+    assert exit_s < 15.0, exit_s
+
+
+def test_every_follower_killed_ends_the_run_with_an_error(
+        tmp_path: Path, shm_leftovers: set[Path]) -> None:  # noqa: F811
+    proc, log, exit_s, bag_path = kill_followers(tmp_path, shm_leftovers, PAPER,
+                                                 list(SCN.robot_ids))
+    print(f'\nevery follower SIGKILLed: orchestrator exit {proc.returncode} after '
+          f'{exit_s:.2f} s')
+    check_stalled(proc, log, exit_s, bag_path)
+
+
+def test_the_only_follower_killed_ends_the_run_with_an_error(
+        tmp_path: Path, shm_leftovers: set[Path]) -> None:  # noqa: F811
+    config = one_follower_scenario(tmp_path / 'alone.yaml')
+    proc, log, exit_s, bag_path = kill_followers(tmp_path, shm_leftovers, config, [1])
+    print(f'\nthe only follower SIGKILLed: orchestrator exit {proc.returncode} after '
+          f'{exit_s:.2f} s')
+    check_stalled(proc, log, exit_s, bag_path)
+
+
+# -- isolated runs (issue 9.3) --------------------------------------------------------------
+
+
+def test_a_second_run_on_the_same_domain_refuses_and_the_first_is_unchanged(
+        tmp_path: Path) -> None:
+    domain_id = next_domain_id()
+    record = tmp_path / 'first'
+    with run_orchestrator(tmp_path, PAPER, '--duration', '4', '--record', str(record),
+                          '--no-figures', domain_id=domain_id, name='first') as first:
+        # processes.json is written once the first run holds the domain
+        pid_of(record / 'logs', 'plant', first)
+        with run_orchestrator(tmp_path, PAPER, '--duration', '4', domain_id=domain_id,
+                              name='second') as second:
+            second.wait(timeout=RUN_TIMEOUT_S)
+            refusal = output(second)
+        first.wait(timeout=RUN_TIMEOUT_S)
+        log = output(first)
+    assert second.returncode == EXIT_DOMAIN_BUSY, refusal
+    lines = [line for line in refusal.splitlines() if line.strip()]
+    assert len(lines) == 1, refusal
+    assert (f'ROS_DOMAIN_ID={domain_id} is in use by another formation-control run (pid '
+            f'{first.pid})') in lines[0], refusal
+    assert first.returncode == 0, log
+    # as a lone run: the engine's, to round-off
+    assert truth_difference(bag.read_run(record / 'bag'), engine.run(SCN, duration=4.0)) \
+        < TOLERANCE
+
+
+def test_a_run_refuses_a_domain_where_other_nodes_live(tmp_path: Path) -> None:
+    domain_id = next_domain_id()
+    with graph_probe(domain_id, 'somebody_else'), run_orchestrator(
+            tmp_path, PAPER, '--duration', '1', domain_id=domain_id) as proc:
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        refusal = output(proc)
+    assert proc.returncode == EXIT_DOMAIN_BUSY, refusal
+    # refused before anything starts, or (a node discovered late: ~3 s when a first
+    # announcement is lost) by the plant before step 0; one line either way
+    lines = [line for line in refusal.splitlines() if 'refused: ' in line]
+    assert len(lines) == 1, refusal
+    assert (f'refused: ROS_DOMAIN_ID={domain_id} is in use: other ROS nodes live on it '
+            '(/somebody_else)') in lines[0], refusal
+    assert 'Traceback' not in refusal, refusal
+
+
+# -- foreign inputs (issue 9.4) -------------------------------------------------------------
+
+
+def test_foreign_publishers_are_errors_and_a_clock_jump_changes_nothing(tmp_path: Path
+                                                                        ) -> None:
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import QoSProfile
+    from rosgraph_msgs.msg import Clock
+
+    domain_id = next_domain_id()
+    record = tmp_path / 'rec'
+    with probe(domain_id) as p, run_orchestrator(
+            tmp_path, PAPER, '--duration', '4', '--record', str(record), '--no-figures',
+            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+        p.spin_until(lambda: p.clock_s >= 0.5, 'sim time 0.5 s', proc)
+        # a stranger (the probe's node) publishes a leader estimate of robot 2, and /clock
+        p.node.create_publisher(Odometry, '/robot_2/leader_estimate', QoSProfile(depth=1))
+        jumper = p.node.create_publisher(Clock, '/clock', QoSProfile(depth=1))
+        p.spin_until(lambda: jumper.get_subscription_count() >= 2, 'the leader matches', proc)
+        jumper.publish(Clock(clock=Time(sec=1000)))     # 1000 s ahead
+
+        def reported(node: str, text: str) -> bool:
+            status = p.status(node)
+            return status is not None and status.level == b'\x02' and text in status.message
+        p.spin_until(lambda: reported('/robot_1/follower', 'foreign publisher(s): '
+                                      f'/robot_2/leader_estimate by {PROBE_NODE}'),
+                     'follower 1 reports the stranger', proc)
+        p.spin_until(lambda: reported('/leader', f'/clock by {PROBE_NODE}'),
+                     'the leader reports the stranger', proc)
+        p.spin_until(lambda: int(values_of(p.status('/leader'))['dropped:future_stamp']) >= 1,
+                     'the leader dropped the jump', proc)
+        p.spin_until(lambda: p.status('/robot_3/follower') is not None and values_of(
+            p.status('/robot_3/follower')).get(
+            'foreign_publishers:/robot_2/leader_estimate') == f'[{PROBE_NODE}]',
+                     'follower 3 lists the stranger', proc)
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        log = output(proc)
+    assert proc.returncode == 0, log
+    err = (record / 'logs' / 'leader.err').read_text()
+    assert f'foreign publisher on /clock: {PROBE_NODE}' in err, err
+    # the jump was refused: the leader went on with the plant's ticks, the run is exact (the
+    # bag also recorded the stranger's tick at 1000 s: the reader makes steps up to it)
+    run = bag.read_run(record / 'bag')
+    ref = engine.run(SCN, duration=4.0)
+    diff = run.truth[:ref.steps] - ref.truth
+    diff[..., 2] = wrap(diff[..., 2])
+    assert np.abs(diff).max() < TOLERANCE
+
+
+def test_an_effort_above_the_torque_limit_is_saturated_and_counted(tmp_path: Path) -> None:
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
+    domain_id = next_domain_id()
+    record = tmp_path / 'rec'
+    with probe(domain_id) as p, run_orchestrator(
+            tmp_path, PAPER, '--duration', '3', '--record', str(record), '--no-figures',
+            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+        pid = pid_of(record / 'logs', 'follower_1', proc)
+        pusher = p.node.create_publisher(JointState, '/robot_1/wheel_effort',
+                                         QoSProfile(depth=1))
+        p.spin_until(lambda: pusher.get_subscription_count() >= 1 and p.clock_s >= 1.0,
+                     'sim time 1 s, the plant matched', proc)
+        # follower 1 stopped: the plant waits for its effort of the step it is at
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(0.5)      # the fault: follower 1 stays stopped; the plant waits
+            p.executor.spin_once(timeout_sec=0.1)
+            k = round(p.clock_s / SCN.scenario.control_period)      # the step it is at
+            msg = JointState(name=['left_wheel', 'right_wheel'], effort=[5e5, 5e5])
+            msg.header.stamp = Time(sec=k // 100, nanosec=(k % 100) * 10_000_000)
+            msg.header.frame_id = 'world'
+            pusher.publish(msg)                        # 5000 times the torque limit
+            p.spin_until(lambda: p.clock_s > k * SCN.scenario.control_period,
+                         'the plant took it and went on', proc)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        log = output(proc)
+    assert proc.returncode == 0, log
+    summary = json.loads((record / 'metrics.json').read_text())['dds_run']['plant']
+    assert summary['saturated_efforts'] == {'1': 1, '2': 0, '3': 0}, summary
+    run = bag.read_run(record / 'bag')
+    n1 = run.robot_ids.index(1)
+    # the motors delivered at most wheel_torque_max: robot 1 moved as a robot can
+    step = np.hypot(*np.diff(run.truth[:, n1, :2], axis=0).T)
+    top = SCN.robot.wheel_speed_max * SCN.robot.r * SCN.scenario.control_period
+    assert step.max() <= top * 1.01, (step.max(), top)
