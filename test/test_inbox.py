@@ -15,6 +15,7 @@ import pytest
 from formation_control.core import engine, faults
 from formation_control.core.faults import LEADER, FaultModel, fault_model_from_dict
 from formation_control.core.inbox import (
+    LOCKSTEP_HOLD_STEPS,
     Inbox,
     TeamInbox,
     information_age,
@@ -148,6 +149,33 @@ def test_a_dropped_estimate_is_not_waited_for() -> None:
 
 
 # -- realtime ---------------------------------------------------------------------------
+
+
+def test_lockstep_holds_leader_states_ahead_by_a_count_of_steps_not_a_time() -> None:
+    """A leader state may arrive any time before its step (a replay runs ahead)."""
+    box = inbox()
+    offer_all(box, 0)
+    # the node's clock says step 0 and its future_steps is 1: lockstep ignores both
+    ahead = [1, 2, LOCKSTEP_HOLD_STEPS // 2, LOCKSTEP_HOLD_STEPS]
+    for k in ahead:
+        assert isinstance(box.offer(LEADER, estimate(k), 0, 1), Accepted), k
+    assert box.offer(LEADER, estimate(LOCKSTEP_HOLD_STEPS + 1), 0, 1) == Dropped(
+        'future_stamp', LOCKSTEP_HOLD_STEPS + 1)
+    selection = box.lockstep_inputs(0)
+    assert selection is not None and selection.awaited == []
+    box.commit(0, selection)
+    # the bound follows the run: with step 0 computed, one step further is held
+    assert isinstance(box.offer(2, estimate(LOCKSTEP_HOLD_STEPS + 1), 0, 1), Accepted)
+    assert box.offer(3, estimate(LOCKSTEP_HOLD_STEPS + 2), 0, 1) == Dropped(
+        'future_stamp', LOCKSTEP_HOLD_STEPS + 2)
+    # step 1 uses the leader state that came early (its neighbours' of step 0 are held)
+    assert isinstance(box.offer_pose(pose(1), 1, 100), Accepted)
+    selection = box.lockstep_inputs(1)
+    assert selection is not None and selection.awaited == []
+    np.testing.assert_array_equal(selection.leader, STATE)
+    # realtime keeps the node's time bound
+    realtime = inbox('realtime')
+    assert realtime.offer(LEADER, estimate(2), 0, 1) == Dropped('future_stamp', 2)
 
 
 def test_realtime_uses_the_newest_usable_message_not_older_than_max_age() -> None:

@@ -19,6 +19,13 @@ pure function of the message, so which message a step uses is known in advance.
   usable message of each source not older than ``max_age`` steps (``stale_after``).
 - staleness: a message older than ``max_age`` steps before the last step is dropped on
   arrival (``stale``, :mod:`formation_control.core.inputs`).
+- future stamps: in realtime a leader state or estimate stamped more than the node's
+  ``future_steps`` (its ``future_tolerance`` in sim seconds) after its current step is
+  dropped (``future_stamp``). In lockstep the leader state of step k may arrive any time
+  before step k (a replay paced by the wall clock runs ahead of the run), so it is held
+  if it is at most :data:`LOCKSTEP_HOLD_STEPS` steps after the next step to compute,
+  whatever the clocks say: a count of steps, not a time, bounds what a link holds (at
+  most ``LOCKSTEP_HOLD_STEPS + max_age + 1`` messages, about 200 bytes each).
 - information age (:func:`information_age`): the sim seconds since the follower's estimate
   was last tied to the leader's state: 0 when it heard the leader this step, else the
   smallest of its neighbours' ages plus the age of their message, else its previous age
@@ -42,6 +49,10 @@ STALE_AFTER_S = 0.5
 #: Default sim seconds without information from the leader after which a follower is
 #: *cut off* (it reports itself degraded).
 CUTOFF_AFTER_S = 0.5
+#: Lockstep: how many steps after the next step to compute a leader state or neighbour
+#: estimate may be stamped and still be held (later: ``future_stamp``); bounds memory
+#: (a few hundred kB per link) whatever the rate of a source that runs ahead.
+LOCKSTEP_HOLD_STEPS = 4096
 
 
 def max_age_steps(stale_after: float, period: float) -> int:
@@ -223,8 +234,14 @@ class Inbox:
 
     def offer(self, source: int, message: Incoming | None, reference: int, future_steps: int
               ) -> Accepted | Dropped:
-        """Validate a leader state or neighbour estimate and hold it (model permitting)."""
+        """Validate a leader state or neighbour estimate and hold it (model permitting).
+
+        ``reference`` and ``future_steps`` bound its stamp in realtime; in lockstep the
+        bound is :data:`LOCKSTEP_HOLD_STEPS` after the next step to compute.
+        """
         link = self.link(source)
+        if self.lockstep:
+            reference, future_steps = self.last_step + 1, LOCKSTEP_HOLD_STEPS
         verdict = check_input(message, newest=link.newest, reference=reference,
                               future_steps=future_steps, frame=self.frame, child=self.child,
                               oldest=self.last_step - self.max_age)
