@@ -72,9 +72,8 @@ TUNABLE = {spec.name: spec for spec in (
     ParamSpec('cutoff_after', inbox.CUTOFF_AFTER_S, 'sim seconds without information from '
               'the leader (directly or through neighbours) after which the follower reports '
               'itself cut off (WARN)', config.positive),
-    ParamSpec('future_tolerance', 1.0, 'sim seconds a stamp may be ahead of the node\'s sim '
-              'time (later: dropped as future_stamp); in lockstep a leader state or estimate '
-              f'is held up to {inbox.LOCKSTEP_HOLD_STEPS} steps ahead instead', config.positive),
+    ParamSpec('future_tolerance', 1.0, 'sim seconds a stamp may be ahead (later: future_stamp; '
+              f'lockstep inputs: {inbox.LOCKSTEP_HOLD_STEPS} steps ahead)', config.positive),
     lockstep.stall_timeout('the follower ends (the plant or every input gone)'),
 )}
 FAULTS = ParamSpec('faults', '', 'fault injection: network fault file applied to what this '

@@ -5,10 +5,20 @@ faster per step than the SingleThreadedExecutor, but its ``spin()`` busy-loops a
 not see SIGINT, so every loop here is ``spin_once(timeout_sec=...)``; rclpy's own signal
 handlers shut the context down at once, after which nothing can be flushed or drained, so
 the nodes run with ``SignalHandlerOptions.NO`` and a :class:`StopRequest`.
+
+Ending is bounded (:data:`WIND_DOWN_TIMEOUT_S`): the executor lets go of the nodes'
+entities before the nodes are destroyed (the EventsExecutor holds every subscription and
+timer handle in use while it tracks them, so a node destroyed first is torn down only
+inside ``executor.shutdown()``), and from the stop on a watchdog thread
+(:func:`faulthandler.dump_traceback_later`, which needs no GIL) ends the process with
+status 1 and every thread's stack on stderr if the wind-down, the teardown and the exit
+have not finished by then: a process blocked in C (DDS teardown) is neither
+interruptible by a second signal nor left for the supervisor's SIGKILL.
 """
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import sys
@@ -28,6 +38,11 @@ from formation_control.core.config import ConfigError, choice
 from formation_control.ros import parameters
 from formation_control.ros.names import EXECUTOR_ENV, EXECUTORS, EXIT_CONFIG, EXIT_OK
 from formation_control.ros.node import FormationNode
+
+#: Wall seconds from a node's stop (a signal, or its own end) to its process's exit, at most:
+#: the flush (2 s) and drain (5 s) of :func:`wind_down`, the close and the teardown. Below
+#: the supervisor's grace after SIGINT (``tools.run.supervisor.STOP_GRACE_S``).
+WIND_DOWN_TIMEOUT_S = 9.0
 
 
 def make_executor(kind: str | None = None, context: Context | None = None) -> Executor:
@@ -119,6 +134,7 @@ def run_nodes(build: Callable[[list[FormationNode]], None], args: list[str] | No
         for node in nodes:
             executor.add_node(node)
         spin_until_done(executor, nodes[-1:], stop)
+        bound_the_exit()
         wind_down(executor, nodes)
         last = nodes[-1].exit_code
         return last if last is not None else EXIT_OK
@@ -137,12 +153,28 @@ def run_nodes(build: Callable[[list[FormationNode]], None], args: list[str] | No
     except (KeyboardInterrupt, ExternalShutdownException):
         return EXIT_OK
     finally:
+        bound_the_exit()
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)     # lets go of the entities: then destroy
         for node in nodes:
             node.close()
             node.destroy_node()
-        if executor is not None:
-            executor.shutdown(timeout_sec=0)
         rclpy.try_shutdown()
+
+
+_exit_bounded = False
+
+
+def bound_the_exit(timeout_s: float = WIND_DOWN_TIMEOUT_S) -> None:
+    """End the process (status 1, stacks on stderr) if it still runs in ``timeout_s`` s.
+
+    Armed once per process (a later call keeps the first deadline); the watchdog is a C
+    thread, so it fires even while the main thread is blocked in C holding the GIL.
+    """
+    global _exit_bounded
+    if not _exit_bounded:
+        _exit_bounded = True
+        faulthandler.dump_traceback_later(timeout_s, exit=True)
 
 
 def run_node(factory: Callable[[], FormationNode], args: list[str] | None,
