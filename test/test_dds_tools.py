@@ -349,8 +349,13 @@ def test_markers_node_draws_the_running_formation(running_system: tuple[int, Pro
         deadline = time.monotonic() + 60.0
 
         def complete() -> bool:
-            # the first arrays may come before the first /leader/state: wait for the leader
-            return len(received) >= 3 and any(m.ns == 'leader' for m in received[-1].markers)
+            # the first arrays may come before the first /leader/state, or before the
+            # subscription to a robot's ground truth has matched (each is discovered on its
+            # own; under load seconds apart): wait until the leader and every robot are drawn
+            if len(received) < 3:
+                return False
+            drawn = {(m.ns, m.id) for m in received[-1].markers}
+            return ('leader', 0) in drawn and all(('robots', i) in drawn for i in (1, 2, 3))
         while not complete() and time.monotonic() < deadline:
             assert markers.poll() is None, log_of(markers)
             executor.spin_once(timeout_sec=0.1)
