@@ -119,12 +119,14 @@ class Processes:
         return self.start(name, [sys.executable, '-m', 'formation_control', *args])
 
     def start_nodes(self, config: Path, *, leader: bool = True, wait_for_recorder: bool = False,
-                    mode: str = 'lockstep', duration: float | None = None) -> dict[str, Any]:
+                    mode: str = 'lockstep', duration: float | None = None,
+                    overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
         """Start the run's nodes the way ``formation-control run`` does; return them by name.
 
         Uses the orchestrator's own parameters and process list; ``leader=False`` leaves
         the leader out (something else stands in for it), ``wait_for_recorder`` makes the
-        plant wait for a node named ``recorder`` subscribed to every topic of the run.
+        plant wait for a node named ``recorder`` subscribed to every topic of the run;
+        ``overrides``: node (``/plant``, ``/robot_1/follower``) -> parameters to set.
         """
         from formation_control.tools.run import orchestrator, supervisor
         from formation_control.tools.run.options import RunOptions, prepare
@@ -134,6 +136,8 @@ class Processes:
         params['/plant']['ros__parameters']['wait_for_recorder'] = wait_for_recorder
         # a stand-in leader (a replay) has no reliable /clock subscription of its own
         params['/plant']['ros__parameters']['wait_for_leader_match'] = leader
+        for name, values in (overrides or {}).items():
+            params[name]['ros__parameters'].update(values)
         log_dir = self.tmp / f'nodes_{self.domain_id}'
         log_dir.mkdir(parents=True, exist_ok=True)
         params_file = log_dir / 'params.yaml'

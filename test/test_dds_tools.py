@@ -200,7 +200,15 @@ def test_replayed_leader_drives_live_followers_and_plant(
     domain_id = next_domain_id()
     with Processes(module_tmp, domain_id) as procs:
         recorder = procs.cli('record_replayed', *record_args(out, domain_id))
-        nodes = procs.start_nodes(config, leader=False, wait_for_recorder=True)
+        # the replay starts when its publisher has matched, which under load may be seconds
+        # after the plant's step 0; a source given up on changes the run by design, so the
+        # wall-clock timeouts are made longer than the test's own bounds: exactness needs
+        # nothing given up on
+        patient = {'neighbour_timeout': 60.0, 'stall_timeout': 120.0}
+        overrides = {f'/robot_{f.id}/follower': patient for f in scn.followers}
+        overrides['/plant'] = {'follower_timeout': 90.0, 'stall_timeout': 120.0}
+        nodes = procs.start_nodes(config, leader=False, wait_for_recorder=True,
+                                  overrides=overrides)
         linked = [f'/robot_{f.id}/follower' for f in scn.followers if f.leader_link > 0]
         # every follower matched on its edges (cmd_vel advertised): the plant starts as soon
         # as the stand-in leader is on the graph, before the replay (paced by the wall
@@ -210,6 +218,10 @@ def test_replayed_leader_drives_live_followers_and_plant(
                               for f in scn.followers], 60.0, alive=[recorder])
         player = procs.cli('replay', 'replay', str(source), '--topics', '/leader/state',
                            '--rate', str(REPLAY_RATE), '--wait-for-subscribers',
+                           # the recorder and the linked followers: the replay's own graph,
+                           # fresh, may not show them all yet, and what one misses of the
+                           # (volatile) start it never gets
+                           '--min-subscribers', str(len(linked) + 1),
                            '--domain-id', str(domain_id), '--node-name', 'leader',
                            '--ros-args', '-p', 'use_sim_time:=true')
         plant = nodes['plant'].process

@@ -332,3 +332,33 @@ def test_graph_timeout_argument_default() -> None:
     parser = argparse.ArgumentParser()
     graph.add_arguments(parser, str(PAPER))
     assert parser.parse_args([]).timeout == graph.TIMEOUT_S
+
+
+def test_replay_waits_for_as_many_subscriptions_as_it_is_told(capsys: pytest.CaptureFixture
+                                                                ) -> None:
+    """--min-subscribers: what the replay's own graph does not show yet is waited for too."""
+
+    class Publisher:
+        def __init__(self, matched: int) -> None:
+            self.matched = matched
+
+        def get_subscription_count(self) -> int:
+            return self.matched
+
+    class Graph:
+        def __init__(self, shown: int) -> None:
+            self.shown = shown
+
+        def count_subscribers(self, topic: str) -> int:
+            return self.shown
+
+    player = object.__new__(replay.Player)
+    for matched, shown, at_least, waiting in [(0, 0, 1, True), (1, 1, 1, False),
+                                              (1, 2, 1, True), (1, 1, 2, True),
+                                              (2, 1, 2, False), (3, 3, 2, False)]:
+        player.all_publishers = lambda m=matched: [('/leader/state', Publisher(m))]
+        player.node = Graph(shown)
+        assert player.unmatched(['/leader/state'], at_least) == (
+            ['/leader/state'] if waiting else []), (matched, shown, at_least)
+    assert cli.main(['replay', 'bag', '--min-subscribers', '0']) == 2
+    assert '--min-subscribers' in capsys.readouterr().err

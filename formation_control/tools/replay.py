@@ -126,26 +126,28 @@ class Player:
             pubs.append((CLOCK_TOPIC, self.clock_publisher))
         return pubs
 
-    def unmatched(self, topics: Sequence[str]) -> list[str]:
-        """Of ``topics``, those without a matched subscription or with one unmatched.
+    def unmatched(self, topics: Sequence[str], at_least: int = 1) -> list[str]:
+        """Of ``topics``, those short of ``at_least`` matched subscriptions, or with one unmatched.
 
         A subscription is unmatched when the ROS graph shows more subscriptions on the
         topic than its publisher has matched (discovery and matching are not one event).
+        The graph of a participant that has just joined may not show them all yet:
+        ``at_least`` is how many the caller knows there are.
         """
         pubs = dict(self.all_publishers())
         left = []
         for topic in topics:
             matched = pubs[topic].get_subscription_count()
-            if matched == 0 or matched < self.node.count_subscribers(topic):
+            if matched < max(at_least, 1, self.node.count_subscribers(topic)):
                 left.append(topic)
         return left
 
-    def wait_for_subscribers(self, topics: Sequence[str], stop: Any, timeout_s: float
-                             ) -> list[str]:
+    def wait_for_subscribers(self, topics: Sequence[str], stop: Any, timeout_s: float,
+                             at_least: int = 1) -> list[str]:
         """Spin until :meth:`unmatched` is empty, the timeout or a stop; return what is left."""
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
-            left = self.unmatched(topics)
+            left = self.unmatched(topics, at_least)
             if not left or time.monotonic() >= deadline:
                 return left
             self.executor.spin_once(timeout_sec=0.05)
@@ -213,6 +215,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'every replayed topic) has a matched subscription and every '
                         'subscription the graph shows on it is matched (at most '
                         '--wait-timeout seconds)')
+    parser.add_argument('--min-subscribers', type=int, default=1, metavar='N',
+                        help='with --wait-for-subscribers: at least N matched subscriptions on '
+                        'each topic (the graph of a replay that has just started may not show '
+                        'them all yet; default: %(default)s)')
     parser.add_argument('--wait-timeout', type=float, default=WAIT_TIMEOUT_S,
                         help='wall seconds of --wait-for-subscribers (default: %(default)s)')
     add_ros_arguments(parser, DEFAULT_NODE_NAME)
@@ -238,6 +244,8 @@ def replay(args: argparse.Namespace) -> int:
     config.number(config.positive(args.rate, '--rate'), '--rate', 1e-3, 1e3)
     config.number(config.positive(args.wait_timeout, '--wait-timeout'), '--wait-timeout',
                   hi=limits.MAX_TIMEOUT_S)
+    config.number(config.positive(args.min_subscribers, '--min-subscribers'),
+                  '--min-subscribers', hi=1000)
     if open_bag(args.bag).recovered:      # BagError (one line) if it cannot be read
         raise BagError(str(args.bag), 'its index or metadata.yaml is damaged; replay needs '
                        f'them: run formation-control bag reindex {args.bag}')
@@ -266,7 +274,7 @@ def replay(args: argparse.Namespace) -> int:
                 if args.wait_for_subscribers is not None:
                     left = player.wait_for_subscribers(
                         wait_topics(player, args.wait_for_subscribers), stop,
-                        args.wait_timeout)
+                        args.wait_timeout, args.min_subscribers)
                     if left:
                         _log(f'subscriptions still unmatched after {args.wait_timeout:g} s on '
                              f'{", ".join(left)}; playing anyway', sys.stderr)
