@@ -386,9 +386,11 @@ def test_markers_node_draws_the_running_formation(running_system: tuple[int, Pro
     assert len(links.points) == 2                                        # only robot 1
     stamps = [m.markers[0].header.stamp.sec * 10**9 + m.markers[0].header.stamp.nanosec
               for m in received]
-    # after the first, drawn at the multiples of 0.1 s of sim time (10 Hz), in order
-    assert all(s % 100_000_000 == 0 for s in stamps[1:]), stamps
-    assert stamps == sorted(stamps), stamps
+    # at most one drawing per 0.1 s of sim time (10 Hz), in order: each at the first
+    # message at or after the next multiple of 0.1 s (the latest-only subscriptions may
+    # skip messages when the node is slow, so not always at the multiple itself)
+    slots = [stamp // 100_000_000 for stamp in stamps]
+    assert all(a < b for a, b in zip(slots[:-1], slots[1:], strict=True)), stamps
 
 
 @pytest.mark.slow

@@ -3,9 +3,9 @@
 Subscribes /formation/scenario (the plant's latched YAML: reliable, transient local),
 /leader/state and, once the scenario is known, /robot_<i>/ground_truth of every follower
 of it; publishes /formation/markers (visualization_msgs/MarkerArray, frame ``world``)
-at the multiples of ``1 / publish_rate`` seconds of the messages' own stamps (sim time;
-default 10 Hz), so a paused system publishes nothing and a fast lockstep run is not drawn
-at every step.
+at most once per ``1 / publish_rate`` seconds of the messages' own stamps (sim time;
+default 10 Hz): at the first message stamped at or after each multiple of it, so a paused
+system publishes nothing and a fast lockstep run is not drawn at every step.
 What is drawn (:func:`formation_markers`, pure, no ROS graph needed):
 
 - ``leader``: an arrow at the leader's pose;
