@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import io
 from pathlib import Path
 
 import pytest
@@ -332,3 +333,21 @@ def test_graph_timeout_argument_default() -> None:
     parser = argparse.ArgumentParser()
     graph.add_arguments(parser, str(PAPER))
     assert parser.parse_args([]).timeout == graph.TIMEOUT_S
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_draws_on_a_terminal_only() -> None:
+    from formation_control.tools.study import ProgressBar
+
+    piped, terminal = io.StringIO(), _Terminal()
+    for stream in (piped, terminal):
+        bar = ProgressBar('run', stream=stream)
+        bar.started -= 2.0          # as if the run had taken more than a second already
+        for done in range(0, 101, 10):
+            bar(done, 100)
+    assert piped.getvalue() == ''
+    assert terminal.getvalue().endswith('run [##############################] 100%\n')

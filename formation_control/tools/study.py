@@ -48,11 +48,13 @@ class ProgressBar:
         self.started = time.perf_counter()
         self.last_percent = -1
         self.shown = False
+        # a log file or pipe gets no bar: only a terminal redraws a line in place
+        self.live = bool(getattr(stream, 'isatty', lambda: False)())
 
     def __call__(self, done: int, total: int) -> None:
         """Update the bar to ``done`` of ``total`` steps."""
         percent = 100 * done // max(total, 1)
-        if percent == self.last_percent:
+        if not self.live or percent == self.last_percent:
             return
         self.last_percent = percent
         if not self.shown and time.perf_counter() - self.started < 1.0 and done < total:
