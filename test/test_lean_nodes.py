@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import errno
+import io
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,3 +61,36 @@ def test_expm_matches_the_eigen_decomposition(scale: float) -> None:
 
 def test_expm_of_zero_is_the_identity() -> None:
     np.testing.assert_array_equal(expm(np.zeros((6, 6))), np.eye(6))
+
+
+class _FullDisk(io.StringIO):
+    def write(self, text: str) -> int:
+        raise OSError(errno.ENOSPC, 'No space left on device')
+
+    def flush(self) -> None:
+        raise OSError(errno.ENOSPC, 'No space left on device')
+
+
+def test_a_node_log_on_a_full_disk_loses_lines_not_the_node() -> None:
+    from formation_control.ros.runtime import LossyStream
+
+    stream = LossyStream(_FullDisk())
+    print('step 1234 done', file=stream, flush=True)     # raises nothing
+    assert stream.lost_chars == len('step 1234 done\n')
+    healthy = LossyStream(io.StringIO())
+    print('ok', file=healthy, flush=True)
+    assert healthy.stream.getvalue() == 'ok\n' and healthy.lost_chars == 0
+
+
+def test_guarded_streams_survive_an_unwritable_stdout(tmp_path: Path) -> None:
+    """With the guard run_nodes installs, an unwritable stdout does not end the process."""
+    code = ('import sys\n'
+            'from formation_control.ros import runtime\n'
+            'runtime.guard_output_streams()\n'
+            'sys.stdout.stream.close()\n'              # as good as a full disk
+            'print("lost line")\n'
+            'sys.stderr.write("alive\\n")\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.strip().endswith('alive')

@@ -9,6 +9,7 @@ the nodes run with ``SignalHandlerOptions.NO`` and a :class:`StopRequest`.
 
 from __future__ import annotations
 
+import io
 import os
 import signal
 import sys
@@ -16,6 +17,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from types import FrameType
+from typing import TextIO
 
 import rclpy
 from rclpy.context import Context
@@ -98,6 +100,63 @@ def wind_down(executor: Executor, nodes: Iterable[FormationNode],
         node.close()
 
 
+class LossyStream(io.TextIOBase):
+    """A text stream that drops what it cannot write instead of raising.
+
+    A node's stdout and stderr are files the orchestrator opened, on a disk that may fill
+    up (or a pipe whose reader went away): a log line that cannot be written must not stop
+    the control loop. Counts what it lost (``lost_chars``).
+    """
+
+    def __init__(self, stream: TextIO) -> None:
+        """Wrap ``stream``."""
+        super().__init__()
+        self.stream = stream
+        self.lost_chars = 0
+
+    def __getattr__(self, name: str) -> object:
+        """Anything else (``encoding``, ``buffer``, ...) is the wrapped stream's."""
+        return getattr(self.stream, name)
+
+    def writable(self) -> bool:
+        """Writable, always (what cannot be written is dropped)."""
+        return True
+
+    def write(self, text: str) -> int:
+        """Write ``text``, or count it as lost on OSError (ENOSPC, EPIPE, EIO)."""
+        try:
+            self.stream.write(text)
+        except (OSError, ValueError):   # ValueError: the stream was closed
+            self.lost_chars += len(text)
+        return len(text)
+
+    def flush(self) -> None:
+        """Flush, dropping the buffered text on OSError."""
+        try:
+            self.stream.flush()
+        except (OSError, ValueError):
+            pass
+
+    def fileno(self) -> int:
+        """Return the wrapped stream's file descriptor."""
+        return self.stream.fileno()
+
+    def isatty(self) -> bool:
+        """Return whether the wrapped stream is a terminal."""
+        try:
+            return self.stream.isatty()
+        except (OSError, ValueError):
+            return False
+
+
+def guard_output_streams() -> None:
+    """Make ``sys.stdout`` and ``sys.stderr`` lossy rather than fatal (idempotent)."""
+    if not isinstance(sys.stdout, LossyStream):
+        sys.stdout = LossyStream(sys.stdout)
+    if not isinstance(sys.stderr, LossyStream):
+        sys.stderr = LossyStream(sys.stderr)
+
+
 def run_nodes(build: Callable[[list[FormationNode]], None], args: list[str] | None,
               logger_name: str, report_as: str | None = None) -> int:
     """Init rclpy, build the nodes, spin until the last one is done, wind down, shut down.
@@ -109,6 +168,7 @@ def run_nodes(build: Callable[[list[FormationNode]], None], args: list[str] | No
     node name under which a refused configuration is published on /diagnostics, when no
     node was built.
     """
+    guard_output_streams()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopRequest().install()
     nodes: list[FormationNode] = []
