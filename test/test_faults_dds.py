@@ -169,6 +169,17 @@ class Probe:
         self.node.create_subscription(Clock, '/clock', self._on_clock, QoSProfile(
             depth=100, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.VOLATILE))
+        # follower 3's own progress (best effort: matches a reliable or best-effort writer)
+        from nav_msgs.msg import Odometry
+        self.robot_3_s = -1.0
+        self.node.create_subscription(Odometry, '/robot_3/leader_estimate', self._on_robot_3,
+                                      QoSProfile(depth=10,
+                                                 reliability=ReliabilityPolicy.BEST_EFFORT,
+                                                 durability=DurabilityPolicy.VOLATILE))
+
+    def _on_robot_3(self, msg: Any) -> None:
+        stamp = msg.header.stamp
+        self.robot_3_s = max(self.robot_3_s, stamp.sec + stamp.nanosec * 1e-9)
 
     def _on_clock(self, msg: Any) -> None:
         self.clock_s = max(self.clock_s, msg.clock.sec + msg.clock.nanosec * 1e-9)
@@ -239,10 +250,11 @@ def last_finite(values: np.ndarray) -> int:
 
 def kill_follower_3_at_2s(tmp: Path, leftovers: set[Path], *options: str
                           ) -> tuple[subprocess.Popen, str, int, RunArrays, float]:
-    """Run the paper scenario, SIGKILL follower 3 once the probe sees sim time 2 s.
+    """Run the paper scenario, SIGKILL follower 3 once it has published its step of 2 s.
 
     Return the orchestrator, its output, the killed pid, the recorded run, and the sim
-    time at which the kill was sent.
+    time of follower 3's newest estimate when the kill was sent (not the plant's clock: in
+    realtime a follower under load runs behind it, by more than a step at times).
     """
     domain_id = next_domain_id()
     record = tmp / 'rec'
@@ -250,8 +262,8 @@ def kill_follower_3_at_2s(tmp: Path, leftovers: set[Path], *options: str
             tmp, PAPER, '--record', str(record), '--no-figures', *WAIT_FOR_PROBE, *options,
             domain_id=domain_id) as proc:
         pid = pid_of(record / 'logs', 'follower_3', proc)
-        p.spin_until(lambda: p.clock_s >= 2.0, 'sim time 2 s', proc)
-        killed_at = p.clock_s
+        p.spin_until(lambda: p.robot_3_s >= 2.0, 'follower 3 at sim time 2 s', proc)
+        killed_at = p.robot_3_s
         sigkill(pid, leftovers)
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
