@@ -89,6 +89,10 @@ class Waiter:
         self.node, self.inbox, self.step, self.topic_of = node, inbox, step, topic_of
         self.ready_since = time.monotonic()   # wall time the next step's pose arrived
         self.gone: set[int] = set()           # sources given up on: publisher left
+        # sources whose publisher this node's graph has shown: the graph can lag behind the
+        # data (a message may arrive before its publisher is on the graph), so only a
+        # publisher seen there and then missing means the source is gone
+        self.seen_on_graph: set[int] = set()
 
     def pose(self, k: int) -> None:
         """Pose k has been accepted: run what can run."""
@@ -112,17 +116,25 @@ class Waiter:
             if k + 1 in self.inbox.poses:
                 self.ready_since = time.monotonic()
 
+    def _note_publishers(self) -> None:
+        """Note the sources whose publisher the graph shows now."""
+        for source, _ in self.inbox.links():
+            if (source not in self.seen_on_graph
+                    and self.node.count_publishers(self.topic_of(source)) > 0):
+                self.seen_on_graph.add(source)
+
     def check(self, timeout: float) -> bool:
         """Give up on the awaited sources that are gone, or silent for ``timeout`` wall s.
 
         Log each, run what can then run; return whether any was given up on.
         """
+        self._note_publishers()
         k = self.inbox.last_step + 1
         selection = self.inbox.lockstep_inputs(k)
         if selection is None or not selection.awaited:
             return False
         left = gone(self.node, selection.awaited, self.topic_of,
-                    lambda s: self.inbox.link(s).newest >= 0)
+                    lambda s: s in self.seen_on_graph and self.inbox.link(s).newest >= 0)
         silent = ([s for s in selection.awaited if s not in left]
                   if time.monotonic() - self.ready_since >= timeout else [])
         if not left and not silent:
@@ -144,7 +156,7 @@ class Waiter:
 
 def gone(node: Node, sources: Iterable[int], topic_of: Callable[[int], str],
          heard: Callable[[int], bool]) -> list[int]:
-    """Those of ``sources`` heard before whose topic has no publisher left on the graph."""
+    """Those of ``sources`` for which ``heard`` holds whose topic has no publisher left."""
     return [s for s in sources if heard(s) and node.count_publishers(topic_of(s)) == 0]
 
 
