@@ -62,8 +62,12 @@ def test_stop_removes_the_shm_files_of_the_process_it_had_to_kill(tmp_path: Path
         assert own, f'no Fast DDS file of its own mapped by the participant: {mine}'
         supervisor.stop([stubborn], grace_s=1.0)
         assert stubborn.returncode == -9
-        left = {n for n in own if (supervisor.SHM_DIR / n).exists()}
+        # a file of the killed one that the live neighbour maps by now (it opens the port
+        # file of every participant it sends to) stays, as it must; every other one goes
+        still_used = supervisor.shm_files(neighbour.process.pid)
+        left = {n for n in own if (supervisor.SHM_DIR / n).exists()} - still_used
         assert not left, f'left in /dev/shm: {sorted(left)}'
+        assert own - still_used, f'every file of the killed one is still in use: {own}'
         assert all((supervisor.SHM_DIR / n).exists() for n in theirs), 'removed a live one'
     finally:
         for p in procs:               # the test's own leftovers go too
