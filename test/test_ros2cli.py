@@ -75,6 +75,7 @@ ROBOT_OUTPUTS = {
     'disturbance': 'geometry_msgs/msg/Vector3Stamped',
     'wheel_effort': 'sensor_msgs/msg/JointState',
     'leader_estimate': 'nav_msgs/msg/Odometry',
+    'leader_estimate_age': 'sensor_msgs/msg/TimeReference',
     'cmd_vel': 'geometry_msgs/msg/TwistStamped',
     'state_estimate': 'nav_msgs/msg/Odometry',
     'disturbance_estimate': 'geometry_msgs/msg/Vector3Stamped',

@@ -37,7 +37,6 @@ from formation_control.core import config, limits
 from formation_control.core.angles import quaternion_to_yaw
 from formation_control.core.config import ConfigError, parse_yaml
 from formation_control.core.recording import RunArrays
-from formation_control.ros.codec import INFO_AGE_INDEX
 from formation_control.ros.names import (
     CLOCK,
     CLOCK_TOPIC,
@@ -47,6 +46,7 @@ from formation_control.ros.names import (
     ODOMETRY,
     POSE_STAMPED,
     SCENARIO_TOPIC,
+    TIME_REFERENCE,
     TWIST_STAMPED,
     VECTOR3_STAMPED,
     WHEEL_NAMES,
@@ -97,12 +97,19 @@ def _decode_vector3(msg: Any) -> tuple[int, tuple[float, ...]]:
     return stamp_ns(msg.header.stamp), (msg.vector.x, msg.vector.y)
 
 
+def _decode_age(msg: Any) -> tuple[int, tuple[float, ...]]:
+    # the information age of a leader estimate (ros.codec.AgeEncoder)
+    stamp = stamp_ns(msg.header.stamp)
+    return stamp, ((stamp - stamp_ns(msg.time_ref)) / NS_PER_S,)
+
+
 _DECODERS: dict[str, Callable[[Any], tuple[int, tuple[float, ...]]]] = {
     ODOMETRY: _decode_odometry,
     POSE_STAMPED: _decode_pose,
     JOINT_STATE: _decode_joint_state,
     TWIST_STAMPED: _decode_twist,
     VECTOR3_STAMPED: _decode_vector3,
+    TIME_REFERENCE: _decode_age,
 }
 
 
@@ -252,18 +259,12 @@ def _read_run(path: Path) -> RunArrays:
                 clock_stamps.append(stamp_ns(msg.clock))
                 continue
             stamp, values = _DECODERS[normalise_msgtype(msgtype)](msg)
-            age = float(msg.pose.covariance[INFO_AGE_INDEX]) \
-                if key[0] == 'leader_estimate' else None
         except Exception:   # noqa: BLE001 (a damaged message: counted, not used)
             tally.undecodable += 1
             continue
         stamps, vals = samples.setdefault(key, ([], []))
         stamps.append(stamp)
         vals.append(values)
-        if age is not None:       # the information age of an estimate travels along
-            stamps, vals = samples.setdefault(('info_age', key[1]), ([], []))
-            stamps.append(stamp)
-            vals.append((age,))
 
     try:
         period = control_period_of(scenario)

@@ -60,7 +60,7 @@ assert set(_PLUGINS) == set(STORAGES)
 #: Per-robot topic suffix -> (message type, RunArrays field).
 ROBOT_TOPICS: dict[str, tuple[str, str]] = {
     suffix: (msgtype, field) for (suffix, msgtype), field in zip(
-        ROBOT_TOPIC_TYPES.items(), ('leader_estimate', 'pose', 'effort', 'cmd',
+        ROBOT_TOPIC_TYPES.items(), ('leader_estimate', 'info_age', 'pose', 'effort', 'cmd',
                                     'state_estimate', 'disturbance_estimate', 'truth',
                                     'disturbance'), strict=True)}
 
@@ -349,6 +349,7 @@ def write_run(path: str | Path, run: RunArrays, storage: str = 'mcap') -> Path:
     leader_codec = codec.OdometryEncoder(LEADER_CHILD_FRAME)
     robot_codecs = [codec.OdometryEncoder(robot_frame(i)) for i in ids]
     pose_codec = codec.PoseEncoder()
+    age_codec = codec.AgeEncoder()
     effort_codec = codec.WheelEffortEncoder()
     twist_codecs = [codec.TwistEncoder(body_frame(i)) for i in ids]
     vector_codec = codec.Vector3Encoder()
@@ -368,7 +369,10 @@ def write_run(path: str | Path, run: RunArrays, storage: str = 'mcap') -> Path:
         # (message of one step and robot: topic suffix, RunArrays field, encode(t_ns, values))
         messages = (
             ('leader_estimate', 'leader_estimate',
-             lambda t_ns, v, k, n: leader_codec.encode(t_ns, v, info_age[k][n])),
+             lambda t_ns, v, k, n: leader_codec.encode(t_ns, v)),
+            # its age goes with every estimate (0 where the run has none), as a node sends it
+            ('leader_estimate_age', 'leader_estimate',
+             lambda t_ns, v, k, n: age_codec.encode(t_ns, info_age[k][n])),
             ('pose', 'pose',
              lambda t_ns, v, k, n: pose_codec.encode(t_ns, v[0], v[1],
                                                      *yaw_to_quaternion(v[2]))),

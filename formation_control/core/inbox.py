@@ -59,12 +59,13 @@ def information_age(previous: np.ndarray | float, elapsed: float,
     since it; ``leader_heard`` (...,) whether this step used the leader's state;
     ``neighbour_info`` (..., D) the ages the neighbours' messages carried, ``neighbour_age``
     (..., D) or scalar how old those messages are [s], ``heard`` (..., D) which were used
-    (or True: all of them).
+    (or True: all of them). Rounded to whole nanoseconds: the age travels so
+    (``ros.codec.AgeEncoder``), and the engine then uses what a node receives, exactly.
     """
     through = np.where(heard, neighbour_info + neighbour_age, np.inf).min(axis=-1,
                                                                            initial=np.inf)
     tied = np.where(leader_heard, 0.0, through)
-    return np.where(np.isfinite(tied), tied, previous + elapsed)
+    return np.round(np.where(np.isfinite(tied), tied, previous + elapsed), 9)
 
 
 class Link:

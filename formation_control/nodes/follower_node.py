@@ -1,9 +1,11 @@
 """Follower node: one robot's estimator, observer and controller (a core ``Follower``).
 
 Node ``follower`` in the robot's namespace ``[FLEET]/robot_<id>``. Inputs, only along the
-graph's edges: its pose, leader/state if a_i0 > 0, robot_<j>/leader_estimate of each graph
-neighbour j (in its fleet). Outputs, stamped ``t_k``: wheel_effort, leader_estimate (with
-its information age), cmd_vel, state_estimate, disturbance_estimate; /diagnostics (1 Hz).
+graph's edges: its pose, leader/state if a_i0 > 0, robot_<j>/leader_estimate and its
+robot_<j>/leader_estimate_age of each graph neighbour j (in its fleet). Outputs, stamped
+``t_k``: wheel_effort, leader_estimate_age then leader_estimate (paired again by the
+receiver, :mod:`~formation_control.ros.age_pairing`), cmd_vel, state_estimate,
+disturbance_estimate; /diagnostics (1 Hz).
 
 The node only moves messages: each input is decoded and handed to the follower's inbox
 (:class:`~formation_control.core.inbox.Inbox`: validation, holding, which message step k
@@ -29,14 +31,20 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
 
 from formation_control.core import config, faults, inbox, model
-from formation_control.core.config import ConfigError
 from formation_control.core.follower import Follower, warm_up
 from formation_control.core.inputs import Accepted, Dropped, Incoming
-from formation_control.core.params import Scenario, gain_values, with_overrides
+from formation_control.core.params import Scenario, with_overrides
 from formation_control.ros import codec, health, lockstep, parameters, runtime
+from formation_control.ros.age_pairing import AgePairs
+from formation_control.ros.follower_params import (
+    LEADER_LINK,
+    NEIGHBOUR_IDS,
+    ROBOT_ID,
+    declare_robot,
+)
 from formation_control.ros.names import (
     FOLLOWER_NODE,
     FOLLOWER_SUMMARY_PREFIX,
@@ -45,13 +53,12 @@ from formation_control.ros.names import (
     LEADER_TOPIC,
     PLANT_NODE,
     body_frame,
+    estimate_age_topic,
     estimate_topic,
     follower_fqn,
-    follower_namespace,
     input_publishers,
     period_ns,
     robot_frame,
-    robot_id_of_namespace,
     robot_topic,
     step_of,
 )
@@ -83,13 +90,6 @@ CRASH_AT_STEP = ParamSpec('crash_at_step', -1, 'test hook: raise an exception at
                           'as a crash would (-1: never)', config.integer, read_only=True)
 RELIABILITY = parameters.estimate_reliability('QoS of the leader_estimate topics: '
                                               'reliable | best_effort')
-ROBOT_ID = ParamSpec('robot_id', 0, 'id of this follower in the scenario (default: from the '
-                     'namespace .../robot_<id>)', config.integer, read_only=True)
-NEIGHBOUR_IDS = ParamSpec('neighbour_ids', [0], 'graph neighbours whose leader estimates this '
-                          'follower subscribes to (default: the scenario\'s)', config.int_list,
-                          read_only=True)
-LEADER_LINK = ParamSpec('leader_link', 0.0, 'weight a_i0 of the link to the leader (default: '
-                        'the scenario\'s)', config.number, read_only=True)
 #: Every parameter of the follower but the gains (``--help``).
 PARAMETERS = (parameters.SCENARIO, parameters.MODE, ROBOT_ID, NEIGHBOUR_IDS, LEADER_LINK,
               *TUNABLE.values(), FAULTS, RELIABILITY, CRASH_AT_STEP)
@@ -104,7 +104,7 @@ class FollowerNode(FormationNode):
         """Declare the parameters; create the subscriptions (graph edges) and topics."""
         super().__init__(FOLLOWER_NODE, **kwargs)
         self.default_use_sim_time(True)
-        scn, self.robot_id, self.neighbour_ids = self._declare_robot(self.declare_scenario())
+        scn, self.robot_id, self.neighbour_ids = declare_robot(self, self.declare_scenario())
         self.mode = self.declare(parameters.MODE)
         for name, spec in TUNABLE.items():
             setattr(self, name, self.declare(spec))
@@ -137,10 +137,12 @@ class FollowerNode(FormationNode):
         self._inputs = lockstep.HeldInputs(self, {
             source: link.fates.faults.wall_delay_s for source, link in self.inbox.links()
             if link.fates.faults.wall_delay_s > 0}, self._offer)
+        self._ages = AgePairs(self._inputs.receive, lambda: self.neighbour_timeout)
 
         rid = self.robot_id
         self._effort_encoder = codec.WheelEffortEncoder()
         self._estimate_encoder = codec.OdometryEncoder(LEADER_CHILD_FRAME)
+        self._age_encoder = codec.AgeEncoder()
         self._state_encoder = codec.OdometryEncoder(robot_frame(rid))
         self._twist_encoder = codec.TwistEncoder(body_frame(rid))
         self._vector_encoder = codec.Vector3Encoder()
@@ -149,6 +151,8 @@ class FollowerNode(FormationNode):
         self._effort_pub = self.stream_publisher(JointState, own('wheel_effort'))
         self._estimate_pub = self.stream_publisher(Odometry, own('leader_estimate'),
                                                    qos=estimate_qos(reliability))
+        self._age_pub = self.stream_publisher(TimeReference, own('leader_estimate_age'),
+                                              qos=estimate_qos(reliability))
         self._state_pub = self.stream_publisher(Odometry, own('state_estimate'))
         self._disturbance_pub = self.stream_publisher(Vector3Stamped, own('disturbance_estimate'))
         self.pose_topic = robot_topic(rid, 'pose')
@@ -159,8 +163,9 @@ class FollowerNode(FormationNode):
         for topic in [self.pose_topic, *map(estimate_topic, self.neighbour_ids),
                       *([LEADER_TOPIC] if self.linked else [])]:
             self.health.expect(self.resolved(topic), fleet + expected[topic])
-        self._readers = [(self._effort_pub, [f'{fleet}/{PLANT_NODE}']), (self._estimate_pub, [
-            fleet + follower_fqn(j) for j in scn.robot_ids if rid in scn.neighbours_of(j)])]
+        readers = [fleet + follower_fqn(j) for j in scn.robot_ids if rid in scn.neighbours_of(j)]
+        self._readers = [(self._effort_pub, [f'{fleet}/{PLANT_NODE}']),
+                         (self._estimate_pub, readers), (self._age_pub, readers)]
         if self.linked:
             self.health.watch(LEADER_TOPIC)
             self.stream_subscription(Odometry, self.topic(LEADER_TOPIC), self.on_leader)
@@ -168,6 +173,8 @@ class FollowerNode(FormationNode):
             self.health.watch(estimate_topic(j))
             self.stream_subscription(Odometry, self.topic(estimate_topic(j)),
                                      lambda msg, j=j: self.on_neighbour(j, msg), qos=qos)
+            self.stream_subscription(TimeReference, self.topic(estimate_age_topic(j)),
+                                     lambda msg, j=j: self.on_neighbour_age(j, msg), qos=qos)
         self.when_matched(self._readers, self._start)
         self.steady_timer(CHECK_PERIOD_S, self._check_progress)
         self.add_on_set_parameters_callback(self._check_parameters)
@@ -176,49 +183,6 @@ class FollowerNode(FormationNode):
         self.get_logger().info(
             f'{self.mode} follower {rid}: leader link {self.follower.leader_link}, '
             f'neighbours {self.neighbour_ids}{active}')
-
-    def _declare_robot(self, scn: Scenario) -> tuple[Scenario, int, list[int]]:
-        """Declare who this follower is; return (scenario with overrides, id, neighbours).
-
-        ``leader_link`` and the gains ``gains.<section>.<name>`` default to the scenario's
-        values; overrides build a modified scenario that is validated again (ConfigError).
-        """
-        namespace_id = robot_id_of_namespace(self.get_namespace())
-        robot_id = self.declare(ROBOT_ID._replace(
-            default=namespace_id if namespace_id is not None else 0))
-        if robot_id == 0:
-            raise ConfigError('robot_id', 'required parameter missing: the follower id '
-                              f'(one of {scn.robot_ids}); -p robot_id:=N or namespace /robot_N')
-        spec = scn.follower(robot_id)
-        if namespace_id is not None and namespace_id != robot_id:
-            raise ConfigError('robot_id', f'{robot_id} but the node runs in namespace '
-                              f'{self.get_namespace()}')
-        if namespace_id is None:
-            self.get_logger().warn(
-                f'running outside the robot namespace: start with -r __ns:='
-                f'{follower_namespace(robot_id)} so that the plant finds this follower')
-        graph_neighbours = scn.neighbours_of(robot_id)
-        neighbour_ids = self.declare(NEIGHBOUR_IDS._replace(default=list(graph_neighbours)))
-        for j in neighbour_ids:
-            if j not in graph_neighbours:
-                raise ConfigError('neighbour_ids', f'robot {j} is not a graph neighbour of '
-                                  f'robot {robot_id} (a_ij = 0); neighbours are '
-                                  f'{list(graph_neighbours)}')
-        if len(set(neighbour_ids)) != len(neighbour_ids):
-            raise ConfigError('neighbour_ids', f'duplicate ids in {neighbour_ids}')
-        defaults = {'leader_link': float(spec.leader_link), **gain_values(scn)}
-        changes = {}
-        for key, default in defaults.items():
-            spec = (LEADER_LINK._replace(default=default) if key == 'leader_link'
-                    else parameters.gain_spec(key, default))
-            value = self.declare(spec)
-            if value != default:
-                changes[key] = value
-        if changes:
-            scn = with_overrides(scn, changes, robot_id)
-            self.get_logger().info('parameter overrides: '
-                                   + ', '.join(f'{k}={v}' for k, v in changes.items()))
-        return scn, robot_id, neighbour_ids
 
     def _start(self) -> None:
         """Advertise cmd_vel, the plant's sign: every reader of this follower is matched."""
@@ -263,10 +227,12 @@ class FollowerNode(FormationNode):
             return
         self.waiter.pose(verdict.step)
 
-    def _offer(self, source: int, topic: str, data: bytes) -> None:
-        """Hand a leader state or neighbour estimate to the inbox; step if it completes one."""
+    def _offer(self, source: int, topic: str, data: bytes, info: float = 0.0) -> None:
+        """Hand a leader state or neighbour estimate (age ``info``) to the inbox; step."""
         self.health.input(topic)
         message: Incoming | None = codec.decode_odometry_input(data, self.period_ns)
+        if message is not None:
+            message = message._replace(info=info)
         verdict = self.inbox.offer(source, message, self._reference_step(),
                                    self._future_steps())
         if not self._counted(topic, verdict):
@@ -282,12 +248,18 @@ class FollowerNode(FormationNode):
         self._inputs.receive(faults.LEADER, LEADER_TOPIC, data)
 
     def on_neighbour(self, j: int, data: bytes) -> None:
-        """Take a serialised /robot_j/leader_estimate of graph neighbour j."""
-        self._inputs.receive(j, estimate_topic(j), data)
+        """Take a serialised /robot_j/leader_estimate of graph neighbour j (waits for its age)."""
+        self._ages.estimate(j, estimate_topic(j), data)
+
+    def on_neighbour_age(self, j: int, data: bytes) -> None:
+        """Take a serialised /robot_j/leader_estimate_age of graph neighbour j."""
+        if not self._ages.age(j, data):
+            self.health.drop('malformed', estimate_age_topic(j))
 
     # -- lockstep -----------------------------------------------------------------------------
     def _check_progress(self) -> None:
         """Give up on awaited sources that are gone or silent; end a stalled run."""
+        self._ages.release()
         if self.mode == 'lockstep' and self.waiter.check(self.neighbour_timeout):
             self._publish_if_changed()
         self.check_stall(self.stall_timeout, f'no step after step {self.step_index} (no '
@@ -316,8 +288,9 @@ class FollowerNode(FormationNode):
         t_ns = k * self.period_ns
         # the effort first: the plant advances on it while the rest goes out
         self._effort_pub.publish(self._effort_encoder.encode(t_ns, out.effort))
-        self._estimate_pub.publish(self._estimate_encoder.encode(t_ns, out.leader_estimate,
-                                                                 self.inbox.info_age))
+        # the age first: a neighbour holds the estimate until its age is there
+        self._age_pub.publish(self._age_encoder.encode(t_ns, self.inbox.info_age))
+        self._estimate_pub.publish(self._estimate_encoder.encode(t_ns, out.leader_estimate))
         if self._cmd_pub is not None:
             self._cmd_pub.publish(self._twist_encoder.encode(t_ns, out.cmd))
         self._state_pub.publish(self._state_encoder.encode(t_ns, out.state_estimate))

@@ -110,7 +110,6 @@ _D3 = struct.Struct('<3d')
 _D6 = struct.Struct('<6d')
 _D7 = struct.Struct('<7d')
 _D2 = struct.Struct('<2d')
-_D1 = struct.Struct('<d')
 
 
 def _stamp_into(buf: bytearray, t_ns: int) -> None:
@@ -126,24 +125,18 @@ class OdometryEncoder:
         t.header(frame_id)
         t.string(child_frame)
         self._pose = t.doubles(7)          # position xyz, orientation xyzw
-        self._covariance = t.doubles(36)   # pose covariance (zero; [0]: see encode)
+        t.doubles(36)                      # pose covariance: zero (unknown)
         self._twist = t.doubles(6)         # linear xyz, angular xyz
         t.doubles(36)
         self._template = bytes(t.buf)
 
-    def encode(self, t_ns: int, state: Sequence[float], info_age: float = 0.0) -> bytes:
-        """Serialise the state at sim time ``t_ns``.
-
-        ``info_age`` goes to ``pose.covariance[0]``: on a leader estimate, the sim seconds
-        since it was last tied to the leader's state (:data:`INFO_AGE_INDEX`).
-        """
+    def encode(self, t_ns: int, state: Sequence[float]) -> bytes:
+        """Serialise the state at sim time ``t_ns`` (covariances zero)."""
         x, y, theta, v, omega = (float(s) for s in state)
         qz, qw = yaw_to_quaternion(theta)
         buf = bytearray(self._template)
         _stamp_into(buf, t_ns)
         _D7.pack_into(buf, self._pose, x, y, 0.0, 0.0, 0.0, float(qz), float(qw))
-        if info_age:
-            _D1.pack_into(buf, self._covariance, float(info_age))
         _D6.pack_into(buf, self._twist, v, 0.0, 0.0, 0.0, 0.0, omega)
         return bytes(buf)
 
@@ -160,25 +153,69 @@ def decode_odometry(data: bytes) -> tuple[int, np.ndarray]:
     return stamp, np.array([x, y, quaternion_to_yaw(qz, qw, qx, qy), v, omega])
 
 
-#: Index in ``pose.covariance`` of a leader estimate that carries its information age: sim
-#: seconds since the estimate was last tied to the leader's state (0 for a follower that
-#: hears the leader; through a neighbour, that neighbour's age plus the message's age).
-#: Zero where nothing is known (another publisher). The one place that says where it
-#: travels: the encoder above writes it, bag.write_run writes the engine's there through it,
-#: bag.read_run reads it back.
-INFO_AGE_INDEX = 0
-
-
-def decode_odometry_frames(data: bytes) -> tuple[int, str, str, np.ndarray, float]:
-    """Stamp [ns], frame_id, child_frame_id, [x, y, theta, v, omega] and information age."""
+def decode_odometry_frames(data: bytes) -> tuple[int, str, str, np.ndarray]:
+    """Stamp [ns], frame_id, child_frame_id and [x, y, theta, v, omega]."""
     r = _CdrReader(data)
     stamp = r.stamp_ns()
     frame = r.string()
     child = r.string()
     x, y, _, qx, qy, qz, qw = r.doubles(7)
-    info = r.doubles(36)[INFO_AGE_INDEX]
+    r.pos += 8 * 36
     v, _, _, _, _, omega = r.doubles(6)
-    return stamp, frame, child, np.array([x, y, quaternion_to_yaw(qz, qw, qx, qy), v, omega]), info
+    return stamp, frame, child, np.array([x, y, quaternion_to_yaw(qz, qw, qx, qy), v, omega])
+
+
+def decode_stamp(data: bytes) -> int:
+    """Header stamp [ns] of a serialised stamped message (its first field)."""
+    return _CdrReader(data).stamp_ns()
+
+
+#: ``source`` of a leader estimate's age (sensor_msgs/TimeReference): ``time_ref`` is a
+#: time of the leader's clock, the sim time of the leader state the estimate was last tied
+#: to (directly or through neighbours).
+AGE_SOURCE = 'leader'
+
+
+class AgeEncoder:
+    """sensor_msgs/TimeReference of a leader estimate: its information age.
+
+    ``header.stamp`` is the estimate's stamp ``t_k``, ``time_ref`` = ``t_k`` - age: the sim
+    time of the leader state the estimate was last tied to; ``source`` :data:`AGE_SOURCE`.
+    The age travels in whole nanoseconds (:func:`~formation_control.core.inbox.
+    information_age` rounds it so), so the receiver gets back the sender's float exactly.
+    """
+
+    def __init__(self, frame_id: str = FRAME_ID) -> None:
+        """Build the template."""
+        t = _CdrTemplate()
+        t.header(frame_id)
+        t._align(4)
+        self._time_ref = len(t.buf)       # time_ref.sec, .nanosec (written per message)
+        t.u32(0)
+        t.u32(0)
+        t.string(AGE_SOURCE)
+        self._template = bytes(t.buf)
+
+    def encode(self, t_ns: int, info_age: float) -> bytes:
+        """Serialise the age [s] of the estimate stamped ``t_ns``."""
+        buf = bytearray(self._template)
+        _stamp_into(buf, t_ns)
+        ref = t_ns - round(float(info_age) * NS_PER_S)
+        _STAMP.pack_into(buf, self._time_ref, ref // NS_PER_S, ref % NS_PER_S)
+        return bytes(buf)
+
+
+def decode_age(data: bytes) -> tuple[int, float]:
+    """Stamp [ns] and information age [s] of a serialised TimeReference (ValueError if < 0)."""
+    r = _CdrReader(data)
+    stamp = r.stamp_ns()
+    r.skip_string()                        # frame_id
+    r._align(4)
+    ref = r.stamp_ns()
+    r.string()                             # source (decoded: a broken string is refused)
+    if ref > stamp:
+        raise ValueError('time_ref after the stamp')
+    return stamp, (stamp - ref) / NS_PER_S
 
 
 class PoseEncoder:
@@ -366,12 +403,12 @@ def decode_pose_input(data: bytes, period: int) -> Incoming | None:
 
 
 def decode_odometry_input(data: bytes, period: int) -> Incoming | None:
-    """Decode an Odometry (with its information age) for the input validator."""
+    """Decode an Odometry for the input validator (information age 0: see AgeEncoder)."""
     decoded = decode_or_none(decode_odometry_frames, data)
     if decoded is None:
         return None
-    t_ns, frame, child, state, info = decoded
-    return Incoming(step_of(t_ns, period), frame, child, state, info)
+    t_ns, frame, child, state = decoded
+    return Incoming(step_of(t_ns, period), frame, child, state)
 
 
 def decode_wheel_effort_input(data: bytes, period: int) -> Incoming | None:

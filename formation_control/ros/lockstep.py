@@ -51,28 +51,32 @@ class HeldInputs:
     """Inputs held for a wall delay per source, handed over in the order they came."""
 
     def __init__(self, node: Any, delays: dict[int, float],
-                 offer: Callable[[int, str, bytes], None]) -> None:
-        """Hold the inputs of the sources of ``delays`` [s]; ``offer`` takes them after."""
+                 offer: Callable[[int, str, bytes, float], None]) -> None:
+        """Hold the inputs of the sources of ``delays`` [s]; ``offer`` takes them after.
+
+        ``offer(source, topic, data, info)``: ``info`` the information age of an estimate.
+        """
         self.delays, self.offer = delays, offer
-        self._held: dict[int, deque[tuple[float, str, bytes]]] = {s: deque() for s in delays}
+        self._held: dict[int, deque[tuple[float, str, bytes, float]]] = {
+            s: deque() for s in delays}
         if delays:
             node.steady_timer(RELEASE_PERIOD_S, self.release)
 
-    def receive(self, source: int, topic: str, data: bytes) -> None:
+    def receive(self, source: int, topic: str, data: bytes, info: float = 0.0) -> None:
         """Offer an input now, or once its source's wall delay is over."""
         delay = self.delays.get(source)
         if delay is None:
-            self.offer(source, topic, data)
+            self.offer(source, topic, data, info)
         else:
-            self._held[source].append((time.monotonic() + delay, topic, data))
+            self._held[source].append((time.monotonic() + delay, topic, data, info))
 
     def release(self) -> None:
         """Offer the held inputs whose wall delay is over."""
         now = time.monotonic()
         for source, held in self._held.items():
             while held and held[0][0] <= now:
-                _, topic, data = held.popleft()
-                self.offer(source, topic, data)
+                _, topic, data, info = held.popleft()
+                self.offer(source, topic, data, info)
 
 
 def source_name(source: int) -> str:

@@ -75,10 +75,12 @@ JOINT_STATE = 'sensor_msgs/msg/JointState'
 TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'
 VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
 STRING = 'std_msgs/msg/String'
+TIME_REFERENCE = 'sensor_msgs/msg/TimeReference'
 
 #: Per-robot topic suffix -> message type.
 ROBOT_TOPIC_TYPES: dict[str, str] = {
     'leader_estimate': ODOMETRY,
+    'leader_estimate_age': TIME_REFERENCE,
     'pose': POSE_STAMPED,
     'wheel_effort': JOINT_STATE,
     'cmd_vel': TWIST_STAMPED,
@@ -99,6 +101,11 @@ def robot_topic(robot_id: int, suffix: str) -> str:
 def estimate_topic(robot_id: int) -> str:
     """Topic of follower ``robot_id``'s leader estimate."""
     return robot_topic(robot_id, 'leader_estimate')
+
+
+def estimate_age_topic(robot_id: int) -> str:
+    """Topic of the information age of follower ``robot_id``'s leader estimate."""
+    return robot_topic(robot_id, 'leader_estimate_age')
 
 
 def parse_robot_topic(topic: str) -> tuple[int, str] | None:

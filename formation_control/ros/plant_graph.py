@@ -47,9 +47,10 @@ def expected_endpoints(self: Any) -> list[tuple[str, str, str]]:
         # advertised once its effort and estimate publishers have matched their readers
         want.append(('publisher', robot_topic(rid, 'cmd_vel'), me))
         want.append(('publisher', robot_topic(rid, 'wheel_effort'), me))
-        want.append(('publisher', robot_topic(rid, 'leader_estimate'), me))
-        for j in scn.neighbours_of(rid):
-            want.append(('subscription', robot_topic(j, 'leader_estimate'), me))
+        for suffix in ('leader_estimate', 'leader_estimate_age'):
+            want.append(('publisher', robot_topic(rid, suffix), me))
+            for j in scn.neighbours_of(rid):
+                want.append(('subscription', robot_topic(j, suffix), me))
         if scn.follower(rid).leader_link > 0:
             want.append(('subscription', LEADER_TOPIC, me))
     for node in self.clock_subscribers:

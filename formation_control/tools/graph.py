@@ -1,8 +1,9 @@
 """``formation-control graph``: check the live ROS graph against the configured topology.
 
 The communication graph of a scenario is who hears whom: follower i subscribes
-/robot_j/leader_estimate of each graph neighbour j (a_ij > 0) and /leader/state only if
-a_i0 > 0; /robot_j/leader_estimate is published by /robot_j/follower only, /leader/state by
+/robot_j/leader_estimate and /robot_j/leader_estimate_age (both: an edge) of each graph
+neighbour j (a_ij > 0) and /leader/state only if a_i0 > 0; the two /robot_j topics are
+published by /robot_j/follower only, /leader/state by
 /leader only. This command reads the live graph (the subscriptions and publishers of
 /leader/state and of every /robot_<j>/leader_estimate), prints it as a table, one row per
 follower node and one column per source of a leader estimate, and compares it with the
@@ -32,6 +33,7 @@ from formation_control.core.params import Scenario, load_scenario
 from formation_control.ros.names import (
     LEADER_NODE,
     LEADER_TOPIC,
+    estimate_age_topic,
     estimate_topic,
     follower_fqn,
     fqn,
@@ -56,14 +58,22 @@ Source = str | int          # 'leader' or the robot id whose estimate is heard
 
 
 def _estimate_source(topic: str) -> int | None:
-    """Robot id of a leader-estimate topic, else None."""
+    """Robot id of a leader-estimate topic (or of its age), else None."""
     parsed = parse_robot_topic(topic)
-    return parsed[0] if parsed is not None and parsed[1] == 'leader_estimate' else None
+    return (parsed[0] if parsed is not None
+            and parsed[1] in ('leader_estimate', 'leader_estimate_age') else None)
 
 
 def source_topic(source: Source) -> str:
     """Return the topic a source of leader estimates publishes on."""
     return LEADER_TOPIC if source == LEADER_SOURCE else estimate_topic(int(source))
+
+
+def source_topics(source: Source) -> tuple[str, ...]:
+    """Return the topics an edge from a source is: a neighbour's estimate and its age."""
+    if source == LEADER_SOURCE:
+        return (LEADER_TOPIC,)
+    return (estimate_topic(int(source)), estimate_age_topic(int(source)))
 
 
 def source_label(source: Source) -> str:
@@ -134,15 +144,18 @@ def compare(scn: Scenario, live: LiveGraph) -> TopologyReport:
             live_ids.add(source)
     columns: list[Source] = [LEADER_SOURCE, *scn.robot_ids,
                              *sorted(live_ids - set(scn.robot_ids))]
-    heard: dict[int, set[Source]] = {}
+    # follower -> source -> how many of the source's topics it subscribes (all: an edge)
+    heard: dict[int, dict[Source, int]] = {}
     others: dict[str, list[Source]] = {}
     for source in columns:
-        for node in sorted(live.subscribers.get(source_topic(source), ())):
-            follower = robot_id_of_follower(node)
-            if follower is not None:
-                heard.setdefault(follower, set()).add(source)
-            else:
-                others.setdefault(node, []).append(source)
+        for topic in source_topics(source):
+            for node in sorted(live.subscribers.get(topic, ())):
+                follower = robot_id_of_follower(node)
+                if follower is not None:
+                    count = heard.setdefault(follower, {})
+                    count[source] = count.get(source, 0) + 1
+                elif source not in others.setdefault(node, []):
+                    others[node].append(source)
     publishing = {node for nodes in live.publishers.values() for node in nodes}
     live_followers = {rid for rid in map(robot_id_of_follower, live.nodes | publishing)
                       if rid is not None}
@@ -151,11 +164,12 @@ def compare(scn: Scenario, live: LiveGraph) -> TopologyReport:
     row_status: dict[int, str] = {}
     for rid in row_ids:
         want = wanted.get(rid, set())
-        have = heard.get(rid, set())
+        have = heard.get(rid, {})
         row = {}
         for source in columns:
             if source in want:
-                row[source] = OK_YES if source in have else MISSING
+                complete = have.get(source, 0) == len(source_topics(source))
+                row[source] = OK_YES if complete else MISSING
             else:
                 row[source] = EXTRA if source in have else OK_NO
         rows[rid] = row
@@ -169,8 +183,7 @@ def compare(scn: Scenario, live: LiveGraph) -> TopologyReport:
         else:
             row_status[rid] = 'ok'
     publisher_status: dict[str, tuple[list[str], str]] = {}
-    for source in columns:
-        topic = source_topic(source)
+    for source, topic in ((c, t) for c in columns for t in source_topics(c)):
         found = sorted(live.publishers.get(topic, ()))
         configured = source == LEADER_SOURCE or source in wanted
         expected = f'/{LEADER_NODE}' if source == LEADER_SOURCE else follower_fqn(int(source))
