@@ -112,7 +112,6 @@ def test_codec_bytes_are_rosbags_serialisation() -> None:
     state = [1.25, -3.5, 2.9, 0.75, -0.125]
     qz, qw = (float(q) for q in yaw_to_quaternion(state[2]))
     covariance = np.zeros(36)
-    covariance[codec.INFO_AGE_INDEX] = 0.25
     odometry = types['nav_msgs/msg/Odometry'](
         header, 'leader',
         types['geometry_msgs/msg/PoseWithCovariance'](
@@ -121,7 +120,11 @@ def test_codec_bytes_are_rosbags_serialisation() -> None:
             twist_t(vector(0.75, 0.0, 0.0), vector(0.0, 0.0, -0.125)), np.zeros(36)))
     empty = np.zeros(0)
     cases = [
-        (codec.OdometryEncoder('leader').encode(T_NS, state, 0.25), odometry),
+        (codec.OdometryEncoder('leader').encode(T_NS, state), odometry),
+        (codec.AgeEncoder().encode(T_NS, 0.25),
+         types['sensor_msgs/msg/TimeReference'](
+             header, types['builtin_interfaces/msg/Time'](*divmod(T_NS - 250_000_000, NS_PER_S)),
+             'leader')),
         (codec.PoseEncoder().encode(T_NS, 2.0, -1.0, qz, qw),
          types['geometry_msgs/msg/PoseStamped'](
              header, pose_t(point(2.0, -1.0, 0.0), quaternion(0.0, 0.0, qz, qw)))),
@@ -142,10 +145,11 @@ def test_codec_bytes_are_rosbags_serialisation() -> None:
 
 def test_decoded_inputs_carry_the_step_and_frames() -> None:
     period = 10_000_000
-    data = codec.OdometryEncoder('leader').encode(7 * period, [0.0] * 5, 0.5)
+    data = codec.OdometryEncoder('leader').encode(7 * period, [0.0] * 5)
     message = codec.decode_odometry_input(data, period)
     assert (message.step, message.frame, message.child, message.info) == (7, 'world',
-                                                                          'leader', 0.5)
+                                                                          'leader', 0.0)
+    assert codec.decode_age(codec.AgeEncoder().encode(7 * period, 0.5)) == (7 * period, 0.5)
     effort = codec.decode_wheel_effort_input(codec.WheelEffortEncoder('map').encode(
         3 * period, [1.0, 2.0]), period)
     assert (effort.step, effort.frame, effort.values.tolist()) == (3, 'map', [1.0, 2.0])

@@ -247,6 +247,7 @@ def test_gains_are_set_while_running_and_bad_values_refused() -> None:
         # from the next step on: the same as a Follower given the new gain after step 0
         estimates = {1: [1.0, 4.0, 0.0, 0.1, 0.0], 3: [1.1, 3.9, 0.01, 0.1, 0.0]}
         for j, value in estimates.items():
+            node.on_neighbour_age(j, codec.AgeEncoder().encode(0, 0.0))
             node.on_neighbour(j, _estimate_bytes(0, value))
         node.on_pose(_pose_bytes(1))
         assert len(outputs) == 2

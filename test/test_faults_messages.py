@@ -43,14 +43,28 @@ PERIOD_NS = period_ns(SCN.scenario.control_period)
 
 # -- check_input --------------------------------------------------------------------------
 
-def _odometry(t_ns: int, state: list[float], frame: str = 'world', child: str = 'leader',
-              info: float = 0.0) -> bytes:
+def _odometry(t_ns: int, state: list[float], frame: str = 'world', child: str = 'leader'
+              ) -> bytes:
     with np.errstate(invalid='ignore'):          # a non-finite yaw is the point, at times
-        return codec.OdometryEncoder(child, frame_id=frame).encode(t_ns, state, info)
+        return codec.OdometryEncoder(child, frame_id=frame).encode(t_ns, state)
 
 
-def _check(data: bytes, newest: int = -1, reference: int = 0) -> Any:
-    verdict = inputs.check_input(codec.decode_odometry_input(data, PERIOD_NS), newest=newest,
+def _age(t_ns: int, info: float = 0.0) -> bytes:
+    """Return the leader_estimate_age a follower sends with its estimate of ``t_ns``."""
+    return codec.AgeEncoder().encode(t_ns, info)
+
+
+def _neighbour(j: int, t_ns: int, state: list[float], info: float = 0.0,
+               **frames: str) -> list[tuple[str, bytes]]:
+    """Return a neighbour's estimate as a follower sends it: its age, then itself."""
+    return [(f'age_{j}', _age(t_ns, info)), (f'neighbour_{j}', _odometry(t_ns, state, **frames))]
+
+
+def _check(data: bytes, newest: int = -1, reference: int = 0, info: float = 0.0) -> Any:
+    message = codec.decode_odometry_input(data, PERIOD_NS)
+    if message is not None:
+        message = message._replace(info=info)    # (the age travels on its own topic)
+    verdict = inputs.check_input(message, newest=newest,
                                  reference=reference, future_steps=100, frame='world',
                                  child='leader')
     return verdict.cause if isinstance(verdict, inputs.Dropped) else verdict
@@ -59,12 +73,20 @@ def _check(data: bytes, newest: int = -1, reference: int = 0) -> Any:
 GOOD = [1.0, 2.0, 0.5, 1.0, 0.1]
 
 
+@pytest.mark.parametrize('data, newest, cause, info', [
+    (_odometry(0, GOOD), -1, 'non_finite', math.nan),
+    (_odometry(0, GOOD), -1, 'out_of_range', -0.5),
+])
+def test_check_input_refuses_a_bad_information_age(data: bytes, newest: int, cause: str,
+                                                   info: float) -> None:
+    assert _check(data, newest, info=info) == cause
+
+
 @pytest.mark.parametrize('data, newest, cause', [
     (b'\x00\x01\x00\x00\x01', -1, 'malformed'),
     (b'', -1, 'malformed'),
     (_odometry(0, [math.nan, 0, 0, 0, 0]), -1, 'non_finite'),
     (_odometry(0, [0, 0, 0, math.inf, 0]), -1, 'non_finite'),
-    (_odometry(0, GOOD, info=math.nan), -1, 'non_finite'),
     (_odometry(0, [1e300, 0, 0, 0, 0]), -1, 'out_of_range'),
     (_odometry(0, GOOD, frame='map'), -1, 'unknown_robot_id'),
     (_odometry(0, GOOD, child='robot_7'), -1, 'unknown_robot_id'),
@@ -78,7 +100,7 @@ def test_check_input_names_the_cause(data: bytes, newest: int, cause: str) -> No
 
 
 def test_check_input_accepts_a_good_message() -> None:
-    k, values, info = _check(_odometry(7 * PERIOD_NS, GOOD, info=0.02), newest=6)
+    k, values, info = _check(_odometry(7 * PERIOD_NS, GOOD), newest=6, info=0.02)
     assert k == 7 and info == 0.02
     assert np.allclose(values, GOOD)
 
@@ -159,8 +181,11 @@ def bad_message(draw: st.DrawFn) -> tuple[str, bytes]:
     if kind == 'pose':       # (x, y, qz, qw) as the plant sends them
         return kind, codec.PoseEncoder(frame).encode(t_ns, *values[:4])
     child = draw(st.sampled_from(CHILDREN))
-    info = draw(st.one_of(st.just(0.0), BAD_FLOATS))
-    return kind, _odometry(t_ns, values, frame, child, info)
+    if (kind.startswith('neighbour') and abs(t_ns) < 2**30 * NS_PER_S
+            and draw(st.booleans())):                       # its age (maybe negative)
+        return 'age' + kind[len('neighbour'):], _age(t_ns, draw(st.sampled_from(
+            [0.0, 0.02, -1.0, 1e6])))
+    return kind, _odometry(t_ns, values, frame, child)
 
 
 def good_messages(k: int) -> list[tuple[str, bytes]]:
@@ -171,8 +196,7 @@ def good_messages(k: int) -> list[tuple[str, bytes]]:
                                        math.cos(theta / 2))
     state = [1.0 + 0.01 * k, 4.0, theta, 1.0, 0.0]
     return [('pose', pose), ('leader', _odometry(t_ns, state)),
-            ('neighbour_2', _odometry(t_ns, state, info=0.01)),
-            ('neighbour_3', _odometry(t_ns, state, info=0.01))]
+            *_neighbour(2, t_ns, state, 0.01), *_neighbour(3, t_ns, state, 0.01)]
 
 
 @st.composite
@@ -200,6 +224,8 @@ def deliver(node: Any, sequence: list[tuple[str, bytes]]) -> None:
             node.on_pose(data)
         elif kind == 'leader':
             node.on_leader(data)
+        elif kind.startswith('age_'):
+            node.on_neighbour_age(int(kind.rsplit('_', 1)[1]), data)
         else:
             node.on_neighbour(int(kind.rsplit('_', 1)[1]), data)
 
@@ -226,11 +252,14 @@ BAD_MESSAGES = [
     ('pose', codec.PoseEncoder('map').encode(0, 0.0, 0.0, 0.0, 1.0)),
     ('leader', _odometry(PERIOD_NS, [math.nan, 0, 0, 0, 0])),
     ('leader', _odometry(PERIOD_NS, [1e300, 0, 0, 0, 0])),
-    ('neighbour_2', _odometry(PERIOD_NS, GOOD, child='robot_7')),
-    ('neighbour_3', _odometry(PERIOD_NS, GOOD, info=math.inf)),
-    ('neighbour_3', _odometry(-PERIOD_NS, GOOD)),
-    ('neighbour_2', _odometry(10**6 * PERIOD_NS, GOOD)),
+    *_neighbour(2, PERIOD_NS, GOOD, child='robot_7'),
+    ('age_3', _age(PERIOD_NS, -1.0)),                   # an age after its stamp: malformed
+    *_neighbour(3, -PERIOD_NS, GOOD),
+    *_neighbour(2, 10**6 * PERIOD_NS, GOOD),
 ]
+#: How many of them are dropped (a valid age that goes with a bad estimate is not).
+BAD_DROPS = sum(1 for kind, data in BAD_MESSAGES if not kind.startswith('age_')
+                or codec.decode_or_none(codec.decode_age, data) is None)
 
 
 @pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
@@ -243,7 +272,7 @@ def test_valid_messages_among_bad_ones_make_the_follower_step(rclpy_context: Any
             deliver(node, BAD_MESSAGES)
             deliver(node, good_messages(k))
         assert spy.steps == list(range(10))
-        assert sum(node.health.drops.values()) == 10 * len(BAD_MESSAGES)
+        assert sum(node.health.drops.values()) == 10 * BAD_DROPS
     finally:
         node.destroy_node()
 
@@ -254,9 +283,9 @@ def test_each_drop_is_counted_by_cause(rclpy_context: Any) -> None:
         spy = StepSpy(node.follower)
         deliver(node, good_messages(0))
         assert spy.steps == [0]
-        node.on_neighbour(2, _odometry(PERIOD_NS, [math.nan] * 5))            # non_finite
-        node.on_neighbour(2, _odometry(PERIOD_NS, GOOD, child='robot_4'))     # unknown id
-        node.on_neighbour(2, _odometry(0, GOOD))                              # out_of_order
+        deliver(node, _neighbour(2, PERIOD_NS, [math.nan] * 5))               # non_finite
+        deliver(node, _neighbour(2, PERIOD_NS, GOOD, child='robot_4'))        # unknown id
+        deliver(node, _neighbour(2, 0, GOOD))                                 # out_of_order
         node.on_leader(_odometry(10**6 * PERIOD_NS, GOOD))                    # future
         node.on_pose(b'\x00\x01\x00\x00')                                     # malformed
         node.on_leader(_odometry(PERIOD_NS, [1e9, 0, 0, 0, 0]))               # out_of_range
@@ -279,7 +308,7 @@ def test_a_message_too_old_to_use_is_dropped_as_stale(rclpy_context: Any) -> Non
     try:
         for k in range(20):
             node.on_pose(good_messages(k)[0][1])
-        node.on_neighbour(2, _odometry(3 * PERIOD_NS, GOOD))
+        deliver(node, _neighbour(2, 3 * PERIOD_NS, GOOD))
         assert node.health.drops['stale'] == 1
     finally:
         node.destroy_node()

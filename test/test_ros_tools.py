@@ -19,7 +19,7 @@ from formation_control.core.config import ConfigError
 from formation_control.core.params import Scenario, load_scenario
 from formation_control.nodes import markers_node
 from formation_control.ros import codec, interfaces, qos
-from formation_control.ros.names import estimate_topic
+from formation_control.ros.names import estimate_age_topic, estimate_topic
 from formation_control.ros.recorder import is_hidden_topic
 from formation_control.tools import graph, params_file, replay
 
@@ -50,6 +50,10 @@ def _paper_graph(**changes: object) -> graph.LiveGraph:
     nodes = {'/leader', '/plant', '/recorder', *(f'/robot_{i}/follower' for i in (1, 2, 3))}
     subscribers.update(changes.get('subscribers', {}))
     publishers.update(changes.get('publishers', {}))
+    for endpoints in (subscribers, publishers):     # each estimate's age goes the same way
+        for topic in [t for t in endpoints if graph._estimate_source(t) is not None]:
+            if not topic.endswith('_age'):
+                endpoints.setdefault(topic + '_age', set(endpoints[topic]))
     return graph.live_graph_from_mapping(subscribers, publishers,
                                                changes.get('nodes', nodes))
 
@@ -63,6 +67,18 @@ def test_graph_of_the_configured_system_matches(paper: Scenario) -> None:
     text = graph.format_report(paper, report)
     assert 'matches the configured topology (paper, 3 followers)' in text
     assert '/recorder: leader, robot_1, robot_2, robot_3' in text
+
+
+def test_graph_edge_is_the_estimate_and_its_age(paper: Scenario) -> None:
+    # robot 1 does not hear robot 2's age (half an edge: missing); robot 3 hears its own
+    # age (not an edge of the graph: extra)
+    live = _paper_graph(subscribers={
+        estimate_age_topic(2): {'/robot_3/follower', '/recorder'},
+        estimate_age_topic(3): {'/robot_1/follower', '/robot_2/follower', '/robot_3/follower'}})
+    report = graph.compare(paper, live)
+    assert report.rows[1][2] == graph.MISSING and report.missing
+    assert report.rows[3][3] == graph.EXTRA and report.row_status[3] == 'mismatch'
+    assert report.rows[2] == {'leader': '.', 1: 'x', 2: '.', 3: 'x'}
 
 
 def test_graph_extra_edge_is_a_final_mismatch(paper: Scenario) -> None:
