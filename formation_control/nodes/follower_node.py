@@ -161,6 +161,7 @@ class FollowerNode(FormationNode):
         self.stream_subscription(PoseStamped, own('pose'), self.on_pose)
         fleet, expected = self.fleet, input_publishers([rid, *self.neighbour_ids])
         for topic in [self.pose_topic, *map(estimate_topic, self.neighbour_ids),
+                      *map(estimate_age_topic, self.neighbour_ids),
                       *([LEADER_TOPIC] if self.linked else [])]:
             self.health.expect(self.resolved(topic), fleet + expected[topic])
         readers = [fleet + follower_fqn(j) for j in scn.robot_ids if rid in scn.neighbours_of(j)]

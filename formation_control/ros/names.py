@@ -166,6 +166,7 @@ def input_publishers(robot_ids: Iterable[int]) -> dict[str, str]:
     out = {CLOCK_TOPIC: plant, SCENARIO_TOPIC: plant, LEADER_TOPIC: '/' + LEADER_NODE}
     for robot_id in robot_ids:
         out[estimate_topic(robot_id)] = follower_fqn(robot_id)
+        out[estimate_age_topic(robot_id)] = follower_fqn(robot_id)
         out[robot_topic(robot_id, 'wheel_effort')] = follower_fqn(robot_id)
         out[robot_topic(robot_id, 'pose')] = plant
     return out
