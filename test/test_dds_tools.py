@@ -200,7 +200,15 @@ def test_replayed_leader_drives_live_followers_and_plant(
     domain_id = next_domain_id()
     with Processes(module_tmp, domain_id) as procs:
         recorder = procs.cli('record_replayed', *record_args(out, domain_id))
-        nodes = procs.start_nodes(config, leader=False, wait_for_recorder=True)
+        # the replay starts when its publisher has matched, which under load may be seconds
+        # after the plant's step 0; a source given up on changes the run by design, so the
+        # wall-clock timeouts are made longer than the test's own bounds: exactness needs
+        # nothing given up on
+        patient = {'neighbour_timeout': 60.0, 'stall_timeout': 120.0}
+        overrides = {f'/robot_{f.id}/follower': patient for f in scn.followers}
+        overrides['/plant'] = {'follower_timeout': 90.0, 'stall_timeout': 120.0}
+        nodes = procs.start_nodes(config, leader=False, wait_for_recorder=True,
+                                  overrides=overrides)
         linked = [f'/robot_{f.id}/follower' for f in scn.followers if f.leader_link > 0]
         # every follower matched on its edges (cmd_vel advertised): the plant starts as soon
         # as the stand-in leader is on the graph, before the replay (paced by the wall
@@ -210,6 +218,10 @@ def test_replayed_leader_drives_live_followers_and_plant(
                               for f in scn.followers], 60.0, alive=[recorder])
         player = procs.cli('replay', 'replay', str(source), '--topics', '/leader/state',
                            '--rate', str(REPLAY_RATE), '--wait-for-subscribers',
+                           # the recorder and the linked followers: the replay's own graph,
+                           # fresh, may not show them all yet, and what one misses of the
+                           # (volatile) start it never gets
+                           '--min-subscribers', str(len(linked) + 1),
                            '--domain-id', str(domain_id), '--node-name', 'leader',
                            '--ros-args', '-p', 'use_sim_time:=true')
         plant = nodes['plant'].process
@@ -349,8 +361,13 @@ def test_markers_node_draws_the_running_formation(running_system: tuple[int, Pro
         deadline = time.monotonic() + 60.0
 
         def complete() -> bool:
-            # the first arrays may come before the first /leader/state: wait for the leader
-            return len(received) >= 3 and any(m.ns == 'leader' for m in received[-1].markers)
+            # the first arrays may come before the first /leader/state, or before the
+            # subscription to a robot's ground truth has matched (each is discovered on its
+            # own; under load seconds apart): wait until the leader and every robot are drawn
+            if len(received) < 3:
+                return False
+            drawn = {(m.ns, m.id) for m in received[-1].markers}
+            return ('leader', 0) in drawn and all(('robots', i) in drawn for i in (1, 2, 3))
         while not complete() and time.monotonic() < deadline:
             assert markers.poll() is None, log_of(markers)
             executor.spin_once(timeout_sec=0.1)
@@ -369,9 +386,11 @@ def test_markers_node_draws_the_running_formation(running_system: tuple[int, Pro
     assert len(links.points) == 2                                        # only robot 1
     stamps = [m.markers[0].header.stamp.sec * 10**9 + m.markers[0].header.stamp.nanosec
               for m in received]
-    # after the first, drawn at the multiples of 0.1 s of sim time (10 Hz), in order
-    assert all(s % 100_000_000 == 0 for s in stamps[1:]), stamps
-    assert stamps == sorted(stamps), stamps
+    # at most one drawing per 0.1 s of sim time (10 Hz), in order: each at the first
+    # message at or after the next multiple of 0.1 s (the latest-only subscriptions may
+    # skip messages when the node is slow, so not always at the multiple itself)
+    slots = [stamp // 100_000_000 for stamp in stamps]
+    assert all(a < b for a, b in zip(slots[:-1], slots[1:], strict=True)), stamps
 
 
 @pytest.mark.slow
