@@ -64,6 +64,7 @@ class RunOptions:
     params: tuple[tuple[str, str, Any], ...] = ()         # (node, name, value) of --param
     node_prefix: str | None = None           # command before every node's, {name} replaced
     namespace: str = ''                      # the fleet's namespace ('': the root), /NS
+    secure: Path | None = None               # SROS2 keystore: security enabled, enforced
 
     def __post_init__(self) -> None:
         """Check every option that does not need the scenario (ConfigError naming it)."""
@@ -108,7 +109,8 @@ class RunOptions:
             neighbour_timeout=args.neighbour_timeout, follower_timeout=args.follower_timeout,
             stall_timeout=args.stall_timeout, allow_nodes=tuple(args.allow_node),
             params=tuple(parse_param(text) for text in args.param),
-            node_prefix=args.node_prefix, namespace=args.namespace or '')
+            node_prefix=args.node_prefix, namespace=args.namespace or '',
+            secure=Path(args.secure) if args.secure is not None else None)
 
     def replace(self, **changes: Any) -> RunOptions:
         """Return a copy with some options changed (checked again)."""
@@ -180,6 +182,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--namespace', default=None, metavar='NS',
                         help='run the whole fleet under the namespace NS: its nodes, topics '
                         'and /clock (NS/clock); /diagnostics stays global (default: none)')
+    parser.add_argument('--secure', default=None, metavar='KEYSTORE',
+                        help='DDS Security (SROS2): every node with ROS_SECURITY_KEYSTORE='
+                        'KEYSTORE, ROS_SECURITY_ENABLE=true, ROS_SECURITY_STRATEGY=Enforce; '
+                        'refused when the loaded Fast DDS has no security plugins')
     parser.add_argument('--single-process', action='store_true',
                         help='run all nodes in one process on one executor (for large N)')
     parser.add_argument('--network', action='store_true',

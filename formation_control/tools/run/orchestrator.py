@@ -35,7 +35,7 @@ import yaml
 
 from formation_control.core.config import ConfigError, load_yaml_file
 from formation_control.core.params import Scenario
-from formation_control.ros import domain
+from formation_control.ros import domain, security
 from formation_control.ros.names import (
     CLOCK_TOPIC,
     EXECUTOR_ENV,
@@ -195,6 +195,12 @@ def run(options: RunOptions) -> int:
     except ConfigError as exc:
         log(f'bad configuration: {exc}', sys.stderr)
         return EXIT_CONFIG
+    if options.secure is not None:
+        problem = (security.keystore_problem(options.secure)
+                   or security.support_problem(security.fastdds_libraries()))
+        if problem is not None:
+            log(f'--secure refused: {problem}', sys.stderr)
+            return EXIT_CONFIG
     log_dir = _log_dir(options)
     allowed = allowed_nodes(options, parameters)
     # the plant looks again before step 0: a node may take seconds to be discovered
@@ -230,6 +236,8 @@ def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
     params_file = log_dir / 'params.yaml'
     params_file.write_text(yaml.safe_dump(parameters, sort_keys=False))
     env = run_environment(domain_id, options.network, log_dir / 'ros', options.executor)
+    if options.secure is not None:
+        env.update(security.security_environment(options.secure))
     procs = node_processes(scn, params_file, log_dir, options.single_process,
                            bag_path is not None, options.node_prefix, options.namespace)
     plant = procs[-1]
