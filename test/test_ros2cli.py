@@ -7,10 +7,9 @@ written. A running team on a path graph 1-2-3 (not complete, so that an extra ed
 show) is looked at with ``ros2 node list``, ``ros2 topic info -v``, ``ros2 topic echo
 --once``, ``ros2 param get/set/dump`` and ``ros2 topic pub``.
 
-Behaviour that issue 12 reports as wrong today is tested for the fixed behaviour and marked
-``xfail(strict=True, raises=AssertionError)``: such a test fails today at its one final
-assertion (any other failure, e.g. a node that does not start, is ``pytest.fail`` and shows
-as a failure), and it turns into a failure once the behaviour is fixed and the marker stays.
+Each behaviour issue 12 reported wrong (default-QoS ``ros2 topic pub``, /clock QoS, integer
+gains, k1 = 1e9, one end of the silence window, parameters that did nothing, --help, the
+spurious warning, namespaces, frames, sim time) has its test here, asserting the fix.
 
 The ros2 command line comes from the ``ros2cli`` fixture (test/conftest.py,
 test/ros2cli_support.py): ``--no-daemon`` everywhere, localhost discovery, a domain of the
@@ -88,11 +87,6 @@ OUTPUTS = {
     '/formation/markers': 'visualization_msgs/msg/MarkerArray',
     **{f'/robot_{i}/{name}': kind for i in FOLLOWERS for name, kind in ROBOT_OUTPUTS.items()},
 }
-
-
-def issue12(what: str) -> pytest.MarkDecorator:
-    """Mark a test of behaviour issue 12 reports broken: it must fail at its final assert."""
-    return pytest.mark.xfail(strict=True, raises=AssertionError, reason=f'issue 12: {what}')
 
 
 # -- helpers --------------------------------------------------------------------------------
