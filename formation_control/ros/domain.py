@@ -151,8 +151,8 @@ def nodes_on(domain_id: int, env: Mapping[str, str], wait_s: float = DISCOVERY_W
                 found: set[str] = set()
                 end = time.monotonic() + wait_s
                 while time.monotonic() < end:
-                    for name, namespace in node.get_node_names_and_namespaces():
-                        full = f'{namespace.rstrip("/")}/{name}'
+                    for name, node_namespace in node.get_node_names_and_namespaces():
+                        full = f'{node_namespace.rstrip("/")}/{name}'
                         if (name != me and full not in allowed
                                 and full.startswith(namespace + '/')):
                             found.add(full)
