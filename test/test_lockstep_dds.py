@@ -46,6 +46,7 @@ from test_faults_dds import (
     sigkill,
     values_of,
 )
+from test_ros2cli import write_solo_scenario
 
 from formation_control import bag
 from formation_control.core import engine
@@ -117,16 +118,6 @@ def test_lockstep_equals_the_engine_while_links_are_delayed(tmp_path: Path) -> N
     assert difference < TOLERANCE
 
 
-def one_follower_scenario(path: Path) -> Path:
-    """Write the paper scenario with follower 1 alone (linked to the leader)."""
-    data = yaml.safe_load(PAPER.read_text())
-    data['followers'] = data['followers'][:1]
-    data['graph']['adjacency'] = [[0]]
-    data['scenario']['name'] = 'alone'
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
 def kill_followers(tmp: Path, leftovers: set[Path], config: Path, ids: list[int]
                    ) -> tuple[subprocess.Popen, str, float, Path]:
     """Run ``config``; SIGKILL the followers ``ids`` at sim 1 s; wait for the orchestrator.
@@ -173,7 +164,7 @@ def test_every_follower_killed_ends_the_run_with_an_error(
 
 def test_the_only_follower_killed_ends_the_run_with_an_error(
         tmp_path: Path, shm_leftovers: set[Path]) -> None:  # noqa: F811
-    config = one_follower_scenario(tmp_path / 'alone.yaml')
+    config = write_solo_scenario(tmp_path / 'alone.yaml')
     proc, log, exit_s, bag_path = kill_followers(tmp_path, shm_leftovers, config, [1])
     print(f'\nthe only follower SIGKILLed: orchestrator exit {proc.returncode} after '
           f'{exit_s:.2f} s')
