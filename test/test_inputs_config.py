@@ -49,7 +49,7 @@ def test_every_cause_in_order() -> None:
     assert check(msg, oldest=6) == Dropped('stale', 5)
     causes = ['malformed', 'non_finite', 'out_of_range', 'unknown_robot_id', 'out_of_order',
               'future_stamp', 'stale']
-    assert list(DROP_CAUSES) == causes
+    assert list(DROP_CAUSES) == causes + ['implausible']       # the inbox's, after these
 
 
 def test_a_good_message_is_accepted_and_unchecked_frames_pass() -> None:

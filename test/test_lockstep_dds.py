@@ -303,3 +303,63 @@ def test_an_effort_above_the_torque_limit_is_saturated_and_counted(tmp_path: Pat
     step = np.hypot(*np.diff(run.truth[:, n1, :2], axis=0).T)
     top = SCN.robot.wheel_speed_max * SCN.robot.r * SCN.scenario.control_period
     assert step.max() <= top * 1.01, (step.max(), top)
+
+
+def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -> None:
+    """Teleported inputs are refused as implausible; the run equals the engine.
+
+    A stranger's leader state 5 m off and robot 2's estimate 10 m off, stamped 50 steps
+    ahead (so they arrive before the real ones of that step). Without the check they would
+    be used at that step and the real ones dropped as out of order.
+    """
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import QoSProfile
+
+    from formation_control.core.leader import leader_state
+
+    ahead, period = 50, SCN.scenario.control_period
+
+    def teleported(k: int, shift: float) -> Odometry:
+        x, y, theta, v, w = leader_state(SCN.leader, k * period)
+        msg = Odometry()
+        msg.header.stamp = Time(sec=k // 100, nanosec=(k % 100) * 10_000_000)
+        msg.header.frame_id, msg.child_frame_id = 'world', 'leader'
+        msg.pose.pose.position.x, msg.pose.pose.position.y = x + shift, y
+        msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = np.sin(theta / 2), np.cos(
+            theta / 2)
+        msg.twist.twist.linear.x, msg.twist.twist.angular.z = v, w
+        return msg
+
+    domain_id = next_domain_id()
+    record = tmp_path / 'rec'
+    with probe(domain_id) as p, run_orchestrator(
+            tmp_path, PAPER, '--duration', '4', '--record', str(record), '--no-figures',
+            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+        leader = p.node.create_publisher(Odometry, '/leader/state', QoSProfile(depth=10))
+        estimate = p.node.create_publisher(Odometry, '/robot_2/leader_estimate',
+                                           QoSProfile(depth=10))
+        p.spin_until(lambda: leader.get_subscription_count() >= 1
+                     and estimate.get_subscription_count() >= 2 and p.clock_s >= 0.5,
+                     'sim time 0.5 s, the followers matched', proc)
+        sent: set[int] = set()
+        while len(sent) < 20 and p.clock_s < 3.0:
+            k = round(p.clock_s / period) + ahead
+            if k not in sent:
+                sent.add(k)
+                leader.publish(teleported(k, 5.0))
+                estimate.publish(teleported(k, 10.0))
+            p.executor.spin_once(timeout_sec=0.05)
+
+        def refused(node: str) -> int:
+            status = p.status(node)
+            return -1 if status is None else int(values_of(status)['dropped:implausible'])
+        p.spin_until(lambda: refused('/robot_1/follower') >= 2 * len(sent)
+                     and refused('/robot_3/follower') >= len(sent),
+                     'followers 1 and 3 refused every teleport', proc)
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        log = output(proc)
+    assert proc.returncode == 0, log
+    assert len(sent) >= 5, sent
+    run = bag.read_run(record / 'bag')
+    ref = engine.run(SCN, duration=4.0)
+    assert truth_difference(run, ref) < TOLERANCE

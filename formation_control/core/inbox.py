@@ -43,6 +43,7 @@ from formation_control.core import graph
 from formation_control.core.faults import LEADER, FaultModel, LinkFates, LinkFaults
 from formation_control.core.inputs import Accepted, Dropped, Incoming, check_input
 from formation_control.core.params import Scenario
+from formation_control.core.plausible import Plausibility
 
 #: Default sim seconds after which a leader state or neighbour estimate is too old to use.
 STALE_AFTER_S = 0.5
@@ -182,8 +183,13 @@ class Inbox:
 
     def __init__(self, model: FaultModel, robot_id: int, neighbour_ids: Sequence[int],
                  linked: bool, period: float, lockstep: bool, frame: str, child: str,
-                 stale_after: float = STALE_AFTER_S) -> None:
-        """Set up the links of follower ``robot_id`` (``linked``: it hears the leader)."""
+                 stale_after: float = STALE_AFTER_S,
+                 plausibility: Plausibility | None = None) -> None:
+        """Set up the links of follower ``robot_id`` (``linked``: it hears the leader).
+
+        ``plausibility``: the reach of each source (None: any well-formed message passes).
+        """
+        self.plausibility = plausibility
         self.period = period
         self.lockstep = lockstep
         self.frame, self.child = frame, child
@@ -246,6 +252,10 @@ class Inbox:
         verdict = check_input(message, newest=link.newest, reference=reference,
                               future_steps=future_steps, frame=self.frame, child=self.child,
                               oldest=self.last_step - self.max_age)
+        if (isinstance(verdict, Accepted) and self.plausibility is not None
+                and not self.plausibility.check(source, verdict.step, verdict.values)):
+            # not held and not the source's newest: its honest message of this step may follow
+            return Dropped('implausible', verdict.step)
         if isinstance(verdict, Accepted):
             # a leader state carries no information age: it *is* the leader's
             link.receive(verdict.step, verdict.values,

@@ -12,7 +12,9 @@ one is dropped with a cause, one of :data:`DROP_CAUSES`, checked in this order:
 - ``unknown_robot_id``: frame ids that do not name the expected source;
 - ``out_of_order``: a negative step, or one not after the newest accepted from the source;
 - ``future_stamp``: more than ``future_steps`` after the receiver's own step;
-- ``stale``: before ``oldest``, the oldest step the receiver can still use.
+- ``stale``: before ``oldest``, the oldest step the receiver can still use;
+- ``implausible``: farther from the source's last accepted message than the source can
+  move (leader states and neighbour estimates; core/plausible.py, checked by the inbox).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ MAX_ABS_VALUE = 1e6
 
 #: Why an input message is dropped (it never reaches the math), in the order of the checks.
 DROP_CAUSES = ('malformed', 'non_finite', 'out_of_range', 'unknown_robot_id', 'out_of_order',
-               'future_stamp', 'stale')
+               'future_stamp', 'stale', 'implausible')
 
 
 class Incoming(NamedTuple):

@@ -111,6 +111,18 @@ def peak_speed(p: LeaderParams, duration: float, dt: float = 1e-2) -> float:
     return float(leader_state(p, t)[:, 3].max(initial=0.0))
 
 
+def speed_bound(p: LeaderParams) -> float:
+    """Return an upper bound of the leader's speed v0 over any run [m/s], in closed form.
+
+    v0 = s'(t) |p'(s)| with 0 <= s' <= 1, so the path's largest |p'(s)| bounds it.
+    """
+    if p.trajectory == 'sinusoid':
+        return float(np.hypot(p.speed, p.amplitude * p.frequency))
+    if p.trajectory == 'figure_eight':
+        return float(abs(p.amplitude * p.frequency) * np.sqrt(2.0))
+    return float(abs(p.speed))                           # line, circle
+
+
 def curvature_range(p: LeaderParams, duration: float, dt: float = 1e-2) -> tuple[float, float]:
     """Smallest and largest signed curvature omega0/v0 of the path [1/m] over the run.
 

@@ -37,6 +37,7 @@ from formation_control.core import config, faults, inbox, model
 from formation_control.core.follower import Follower, warm_up
 from formation_control.core.inputs import Accepted, Dropped, Incoming
 from formation_control.core.params import Scenario, with_overrides
+from formation_control.core.plausible import Plausibility, team_reaches
 from formation_control.ros import codec, health, lockstep, parameters, runtime
 from formation_control.ros.age_pairing import AgePairs
 from formation_control.ros.follower_params import (
@@ -121,13 +122,15 @@ class FollowerNode(FormationNode):
         self.period_ns = period_ns(self.period)
         self.inbox = inbox.Inbox(model, self.robot_id, self.neighbour_ids, self.linked,
                                  self.period, self.mode == 'lockstep', FRAME_ID,
-                                 LEADER_CHILD_FRAME, self.stale_after)
+                                 LEADER_CHILD_FRAME, self.stale_after,
+                                 Plausibility(team_reaches(scn), self.period))
         self.step_gaps = 0
         self.overruns = 0
         self._step_ms_max = 0.0
         self._step_ms_sum = 0.0
         self._steps_done = 0
         self.gain_updates = 0
+        self._implausible_reported = 0       # refusals already in a WARN status
         self._degraded: tuple = ()
         self.ready = False                   # matched on every edge; cmd_vel advertised
         self._cmd_pub: Any = None
@@ -329,6 +332,9 @@ class FollowerNode(FormationNode):
         if scn is not None:
             # the core reads its gains from the scenario at every step
             self.follower.scenario = scn
+            if self.inbox.plausibility is not None:
+                # the neighbours' reach assumes they run our gains (one params file)
+                self.inbox.plausibility.reaches = team_reaches(scn)
             self.gain_updates += 1
             self.get_logger().info(f'gains set at step {self.step_index}: ' + ', '.join(
                 f'{p.name}={p.value}' for p in params if p.name.startswith('gains.')))
@@ -350,6 +356,11 @@ class FollowerNode(FormationNode):
             gone = sorted(j for j in silent if j in self.waiter.gone)
             reasons.append(f'neighbour(s) {silent} silent: left out of the consensus'
                            + (f' ({gone} left the graph)' if gone else ''))
+        implausible = self.health.drops.get('implausible', 0)
+        if implausible > self._implausible_reported:
+            reasons.append(f'{implausible - self._implausible_reported} implausible input(s) '
+                           'refused (moved faster than the leader or an estimate can)')
+            self._implausible_reported = implausible
         info_age = self.inbox.info_age
         cut_off = info_age > self.cutoff_after
         if cut_off:
