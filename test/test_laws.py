@@ -183,3 +183,36 @@ def test_quaternion_to_yaw_matches_scipy_for_general_rotations():
     yaw = quaternion_to_yaw(quats[:, 2], quats[:, 3], quats[:, 0], quats[:, 1])
     expected = rot.from_quat(quats).as_euler('ZYX')[:, 0]
     np.testing.assert_allclose(yaw, expected, atol=1e-12)
+
+
+def test_observer_prediction_over_a_gap_is_step_by_step():
+    """A realtime follower that lost 300 poses predicts over 3 s in 300 RK4 steps.
+
+    One RK4 step over the whole gap overflowed (NaN in a follower SIGSTOPped 3 s);
+    stepping once per period is the same integration as 300 single predictions.
+    """
+    robot = load_scenario(PAPER).robot
+    period = 0.01
+    xhat = np.array([0.0, 0.0, 0.3, 1.2, 0.5, 0.4, -0.3])
+    tau = np.array([8.0, -3.0])
+    one_by_one = xhat
+    for _ in range(300):
+        one_by_one = observer.predict(robot, one_by_one, tau, period)
+    gap = observer.predict(robot, xhat, tau, period, 300)
+    assert np.isfinite(gap).all()
+    assert np.allclose(gap[:5], one_by_one[:5], atol=1e-6)
+    assert np.array_equal(gap[5:], xhat[5:])          # the disturbance estimate is held
+
+
+def test_a_follower_whose_state_went_non_finite_starts_again_from_the_pose():
+    from formation_control.core.follower import Follower
+
+    follower = Follower(SCN, 2)
+    pose = np.array(SCN.follower(2).initial_pose, dtype=float)
+    follower.step(0, pose, None, {})
+    follower._state.xhat[:] = np.nan              # what an overflow leaves behind
+    follower.step(1, pose, None, {})
+    assert follower.resets == 1
+    out = follower.step(2, pose, None, {})
+    assert np.isfinite(out.effort).all() and np.isfinite(out.leader_estimate).all()
+    assert follower.resets == 1

@@ -97,7 +97,7 @@ def follower_step(scn: Scenario, state: FollowerState, k: int, pose: np.ndarray,
     if variant.observer == 'eso':
         xhat = state.xhat
         if k > 0:
-            xhat = observer.predict(scn.robot, xhat, state.tau_body, gap * period)
+            xhat = observer.predict(scn.robot, xhat, state.tau_body, period, gap)
         xhat = observer.correct(xhat, pose, g.observer, period)
     else:
         xhat = observer.pose_difference(state.last_pose if k > 0 else None, pose, period)
@@ -178,6 +178,7 @@ class Follower:
         self._state: FollowerState | None = None
         self._noise = noise_generator(scn, robot_id)
         self.step_index = -1
+        self.resets = 0            # states found non-finite and started again from the pose
 
     @property
     def linked(self) -> bool:
@@ -222,6 +223,10 @@ class Follower:
                             leader_frame=self.leader_frame, degree=self.degree,
                             leader_link=np.array(self.leader_link))
         self.step_index = k
+        if not (np.isfinite(self._state.xhat).all() and np.isfinite(self._state.estimate).all()):
+            # a diverged state never recovers: start again from the next measured pose
+            self._state = None
+            self.resets += 1
         return out
 
 

@@ -43,17 +43,25 @@ def initial_estimate(pose: np.ndarray) -> np.ndarray:
     return xhat
 
 
-def predict(robot: RobotParams, xhat: np.ndarray, tau_body: np.ndarray,
-            period: float) -> np.ndarray:
-    """Propagate the estimate over one period with the model (one RK4 step).
+#: Most RK4 steps of one prediction (a gap of lost poses is integrated in steps of one period).
+MAX_PREDICT_SUBSTEPS = 1000
 
-    The disturbance estimate is held over the period; the step is the plant's own
-    integrator (``model.integrate``) with that constant disturbance.
+
+def predict(robot: RobotParams, xhat: np.ndarray, tau_body: np.ndarray,
+            period: float, steps: int = 1) -> np.ndarray:
+    """Propagate the estimate over ``steps`` periods with the model (one RK4 step each).
+
+    The disturbance estimate is held; the step is the plant's own integrator
+    (``model.integrate``) with that constant disturbance. A gap of several periods (poses
+    lost in a realtime run) is integrated in as many RK4 steps (at most
+    :data:`MAX_PREDICT_SUBSTEPS`): one RK4 step over seconds is unstable and overflows.
     """
     coeffs = np.zeros(xhat.shape[:-1] + (2, 4))
     coeffs[..., 0] = xhat[..., 5:7]
     new = xhat.copy()
-    new[..., :5] = integrate(robot, xhat[..., :5], tau_body, coeffs, 0.0, period, 1)
+    substeps = min(max(int(steps), 1), MAX_PREDICT_SUBSTEPS)
+    new[..., :5] = integrate(robot, xhat[..., :5], tau_body, coeffs, 0.0, steps * period,
+                             substeps)
     new[..., 2] = wrap(new[..., 2])
     return new
 

@@ -131,6 +131,7 @@ class FollowerNode(FormationNode):
         self._steps_done = 0
         self.gain_updates = 0
         self._implausible_reported = 0       # refusals already in a WARN status
+        self._resets_logged = 0
         self._degraded: tuple = ()
         self.ready = False                   # matched on every edge; cmd_vel advertised
         self._cmd_pub: Any = None
@@ -289,6 +290,10 @@ class FollowerNode(FormationNode):
         out = self.follower.step(k, selection.pose, selection.leader,
                                  {j: h.value for j, h in selection.heard.items()},
                                  neighbour_ages=ages)
+        if self.follower.resets > self._resets_logged:
+            self._resets_logged = self.follower.resets
+            self.get_logger().error(f'step {k}: the state went non-finite; starting again from '
+                                    f'the next pose ({self._resets_logged} time(s) so far)')
         t_ns = k * self.period_ns
         # the effort first: the plant advances on it while the rest goes out
         self._effort_pub.publish(self._effort_encoder.encode(t_ns, out.effort))
@@ -382,7 +387,7 @@ class FollowerNode(FormationNode):
             ('overruns', self.overruns), ('skipped_steps', self.step_gaps),
             ('step_time_ms_max', self._step_ms_max),
             ('step_time_ms_mean', self._step_ms_sum / max(self._steps_done, 1)),
-            ('gain_updates', self.gain_updates),
+            ('gain_updates', self.gain_updates), ('state_resets', self.follower.resets),
         ]
         for source, link in self.inbox.links():
             topic = self._topic(source)
