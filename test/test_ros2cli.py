@@ -60,6 +60,9 @@ EXIT_TIMEOUT_S = 30.0
 HELP_TIMEOUT_S = 10.0
 #: Sim seconds a team runs: far more than the tests need.
 TEAM_DURATION_S = 3000.0
+#: The team's nodes end after this many wall seconds without progress (default 6 s):
+#: beside another suite, ten ``ros2`` processes starting at once can starve them that long.
+TEAM_STALL = ('-p', 'stall_timeout:=120.0')
 CONTROL_PERIOD_S = 0.01                      # config/paper.yaml
 FOLLOWERS = (1, 2, 3)
 #: The team's graph: the path 1-2-3; only robot 1 hears the leader (as in the paper).
@@ -134,13 +137,22 @@ def ros2_run(cli: Cli, name: str, executable: str, params: Path | None, *ros_arg
 
 def start_team(cli: Cli, params: Path) -> dict[str, subprocess.Popen]:
     """Start plant, leader, every follower and markers with ``ros2 run``; return them by name."""
-    procs = {'plant': ros2_run(cli, 'plant', 'plant_node', params),
-             'leader': ros2_run(cli, 'leader', 'leader_node', params),
+    procs = {'plant': ros2_run(cli, 'plant', 'plant_node', params, *TEAM_STALL),
+             'leader': ros2_run(cli, 'leader', 'leader_node', params, *TEAM_STALL),
              'markers': ros2_run(cli, 'markers', 'markers_node', params)}
     for i in FOLLOWERS:
         procs[f'follower_{i}'] = ros2_run(cli, f'follower_{i}', 'follower_node', params,
-                                          '-r', f'__ns:=/robot_{i}')
+                                          '-r', f'__ns:=/robot_{i}', *TEAM_STALL)
     return procs
+
+
+def require_alive(procs: dict[str, subprocess.Popen]) -> None:
+    """Fail with the log of every team process that has ended (the team runs for hours)."""
+    ended = {name: proc for name, proc in procs.items() if proc.poll() is not None}
+    if ended:
+        pytest.fail('team process(es) ended: ' + '; '.join(
+            f'{name} exit {proc.returncode}:\n{log_of(proc)[-3000:]}'
+            for name, proc in ended.items()))
 
 
 def team_endpoints() -> list[tuple[str, str, str]]:
@@ -681,8 +693,11 @@ def echo_command(topic: str) -> tuple[str, ...]:
 @pytest.fixture(scope='module')
 def echoes(team: Team) -> dict[str, Result]:
     """``ros2 topic echo --once`` of every output topic, ten at a time."""
-    return dict(zip(OUTPUTS, team.cli.run_many([echo_command(t) for t in OUTPUTS],
-                                                  spin_s=1.0, parallel=10), strict=True))
+    require_alive(team.procs)
+    results = dict(zip(OUTPUTS, team.cli.run_many([echo_command(t) for t in OUTPUTS],
+                                                     spin_s=1.0, parallel=10), strict=True))
+    require_alive(team.procs)
+    return results
 
 
 @pytest.mark.slow
@@ -711,6 +726,7 @@ def test_cmd_vel_is_stamped_in_the_robot_body_frame(echoes: dict[str, Result]) -
 
 @pytest.mark.slow
 def test_param_set_of_a_good_gain_takes_effect(team: Team) -> None:
+    require_alive(team.procs)
     node, name = '/robot_2/follower', 'gains.kinematic.k1'
     before = team.probe.wait_values(node, lambda v: 'gain_updates' in v)
     assert before is not None, f'no diagnostics of {node}'
@@ -728,6 +744,7 @@ def test_param_set_of_a_good_gain_takes_effect(team: Team) -> None:
 
 @pytest.mark.slow
 def test_param_set_of_a_bad_gain_is_refused_with_the_reason(team: Team) -> None:
+    require_alive(team.procs)
     node, name = '/robot_2/follower', 'gains.observer.c1'
     before = team.probe.wait_values(node, lambda v: 'gain_updates' in v)
     assert before is not None, f'no diagnostics of {node}'
@@ -814,6 +831,7 @@ def published(team: Team) -> dict[str, Published]:
     ``-w N``: the publisher waits until it matches all N subscriptions the input has on the
     graph. Then every receiving node's drop counter is awaited on /diagnostics.
     """
+    require_alive(team.procs)
     node = team.probe.node
     cases = {}
     for name, case in PUB_CASES.items():
