@@ -45,7 +45,7 @@ lane() {
         git clone --quiet "$repo" "$clone"
         start=$(date +%s)
         status=0
-        PYTEST_ADDOPTS="-rfE" make -C "$clone" test >"$log" 2>&1 || status=$?
+        PYTEST_ADDOPTS="-rfEs" make -C "$clone" test >"$log" 2>&1 || status=$?
         # pytest's short summary names each failure by its node id
         failures=$(grep -E '^(FAILED|ERROR) ' "$log" | sed -E 's/^(FAILED|ERROR) ([^ ]+).*/\2/' || true)
         if [[ $status == 0 ]]; then
@@ -58,6 +58,8 @@ lane() {
                 echo "    (no failed test: ruff, mypy or set-up failed; see $log)"
             fi
         fi
+        # a skip says a precondition did not hold (e.g. the realtime pace under load)
+        grep -E '^SKIPPED ' "$log" | sed 's/^/    /' || true
         [[ $keep == 1 ]] || rm -rf "$clone"
     done
 }

@@ -301,19 +301,32 @@ def test_graph_has_exactly_the_configured_edges_and_sigint_leaves_a_bag(
 MAX_MISSED_FRACTION = 0.2
 
 
+def realtime_pace_lost(log: str, steps: int, followers: tuple[int, ...] | None = None
+                       ) -> str | None:
+    """Why a realtime run's formation error says nothing (the 100 Hz pace not held), or None.
+
+    From the orchestrator's "deadline misses per follower" (of ``followers``, default all).
+    A CPU-starved machine (two suites on two cores: 96 % missed, estimates 1 s stale) runs
+    the laws on stale inputs; the formation bounds hold when the pace is held.
+    """
+    found = re.search(r'deadline misses per follower (\{[^}]*\})', log)
+    assert found, log
+    misses = {int(k): v for k, v in ast.literal_eval(found.group(1)).items()}
+    worst = max(v for k, v in misses.items() if followers is None or k in followers)
+    if worst > MAX_MISSED_FRACTION * steps:
+        return (f'this machine missed {worst} of {steps} deadlines of a follower: too loaded '
+                'to hold 100 Hz realtime')
+    return None
+
+
 @pytest.mark.slow
 def test_realtime_run_converges(tmp_path: Path) -> None:
     run, log = run_recorded(tmp_path, PAPER, 'rt', '--mode', 'realtime', '--duration', '20')
     assert 'deadline misses per follower' in log
-    # Realtime converges when the machine keeps the 100 Hz pace; a CPU-starved one (two
-    # suites on two cores: 96 % of the deadlines missed, estimates 1 s stale) cannot, and
-    # that is measured here, not assumed: the claim is tested whenever the pace was held.
-    misses = ast.literal_eval(re.search(r'deadline misses per follower (\{[^}]*\})',
-                                        log).group(1))
-    steps = len(run.t)
-    if max(misses.values()) > MAX_MISSED_FRACTION * steps:
-        pytest.skip(f'this machine missed {max(misses.values())} of {steps} deadlines of '
-                    f'a follower: too loaded to hold 100 Hz realtime')
+    # measured, not assumed: the claim is tested whenever the pace was held
+    lost = realtime_pace_lost(log, len(run.t))
+    if lost is not None:
+        pytest.skip(lost)
     scn = load_scenario(PAPER)
     offsets = np.array([f.offset for f in scn.followers])
     last = np.flatnonzero(np.isfinite(run.truth[:, 0, 0]))[-1]

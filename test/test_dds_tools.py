@@ -414,10 +414,16 @@ def test_record_ends_by_duration_and_by_sigterm_with_a_readable_bag(
     with graph_probe(domain_id, 'goals_publisher') as node:
         goals = node.create_publisher(Goals, '/planner/goals', QoSProfile(
             depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        goals.publish(Goals())
         wait_for_endpoints(domain_id, [
             ('subscription', '/robot_3/ground_truth', '/stopped_by_sigterm'),
             ('subscription', '/planner/goals', '/stopped_by_sigterm')], 60.0, alive=[stopped])
+        # the recorder on the graph is not yet the recorder matched by this writer: with no
+        # reader matched, "all acked" is true at once and the message left with the probe
+        deadline = time.monotonic() + 60.0
+        while goals.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.05)           # matching happens in Fast DDS's own threads
+        assert goals.get_subscription_count() >= 1, 'the recorder never matched'
+        goals.publish(Goals())
         assert goals.wait_for_all_acked(Duration(seconds=10))
     stopped.send_signal(signal.SIGTERM)
     assert wait_exit(stopped, 30.0) == 0, log_of(stopped)

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from test_dds_system import PAPER, RUN_TIMEOUT_S, next_domain_id, output
+from test_dds_system import PAPER, RUN_TIMEOUT_S, next_domain_id, output, realtime_pace_lost
 from test_dds_system import orchestrator as run_orchestrator
 
 from formation_control import bag
@@ -272,7 +272,10 @@ def kill_follower_3_at_2s(tmp: Path, leftovers: set[Path], *options: str
 
 def check_killed_run(proc: subprocess.Popen, log: str, pid: int, run: RunArrays,
                      killed_at: float, bound_m: float, complete: bool = True) -> None:
-    """Check a run with follower 3 killed: the report, the bag, the others in formation."""
+    """Check a run with follower 3 killed: the report, the bag, the others in formation.
+
+    Realtime (``complete`` False): the formation bound only if the machine held the pace.
+    """
     assert proc.returncode == 1, log
     assert re.search(rf'follower_3 \(pid {pid}\) exited early, \d+\.\d+ s after the run '
                      r'started \(\d\d:\d\d:\d\d\): killed by SIGKILL', log), log
@@ -290,8 +293,13 @@ def check_killed_run(proc: subprocess.Popen, log: str, pid: int, run: RunArrays,
     end = last_finite(run.truth[:, 0, 0])
     assert run.t[end] >= 7.9
     errors = slot_errors(run, SCN)[end]
+    if not complete:
+        lost = realtime_pace_lost(log, len(run.t), followers=(1, 2))
+        if lost is not None:
+            pytest.skip(f'{lost} (every other check passed; errors {errors})')
+    pace = [line for line in log.splitlines() if 'real-time factor' in line]
     for rid in (1, 2):
-        assert errors[run.robot_ids.index(rid)] < bound_m, errors
+        assert errors[run.robot_ids.index(rid)] < bound_m, (errors, pace)
 
 
 def test_follower_killed_mid_lockstep_run(tmp_path: Path, shm_leftovers: set[Path]) -> None:

@@ -282,7 +282,13 @@ def test_an_effort_above_the_torque_limit_is_saturated_and_counted(tmp_path: Pat
         os.kill(pid, signal.SIGSTOP)
         try:
             time.sleep(0.5)      # the fault: follower 1 stays stopped; the plant waits
-            p.executor.spin_once(timeout_sec=0.1)
+            # the plant is held at its step (follower_timeout 4 s): take every /clock tick
+            # that is on its way, until none came for 0.5 s, to know which step that is
+            quiet_since, last = time.monotonic(), p.clock_s
+            while time.monotonic() - quiet_since < 0.5:
+                p.executor.spin_once(timeout_sec=0.05)
+                if p.clock_s != last:
+                    quiet_since, last = time.monotonic(), p.clock_s
             k = round(p.clock_s / SCN.scenario.control_period)      # the step it is at
             msg = JointState(name=['left_wheel', 'right_wheel'], effort=[5e5, 5e5])
             msg.header.stamp = Time(sec=k // 100, nanosec=(k % 100) * 10_000_000)
