@@ -41,3 +41,34 @@ def test_the_bound_covers_the_wind_down_and_is_below_the_supervisors_grace() -> 
     defaults = inspect.signature(runtime.wind_down).parameters
     wind_down_s = defaults['flush_timeout'].default + defaults['drain_timeout'].default
     assert wind_down_s < runtime.WIND_DOWN_TIMEOUT_S < supervisor.STOP_GRACE_S
+
+
+DUMP_IN_DESTROY = '''[INFO] [1] [robot_3.follower]: matched on every edge; cmd_vel advertised
+Timeout (0:00:09)!
+Thread 0x00007fc105bfd4c0 (most recent call first):
+  File "/venv/lib/python3.11/site-packages/rclpy/node.py", line 1965 in destroy_node
+  File "/src/formation_control/ros/node.py", line 57 in destroy_node
+  File "/src/formation_control/ros/runtime.py", line 221 in run_nodes
+'''
+
+
+def _exited(tmp_path, stderr: str, status: int) -> supervisor.NodeProcess:
+    err = tmp_path / 'node.err'
+    err.write_text(stderr)
+    p = supervisor.NodeProcess('follower_3', [sys.executable, '-c', f'raise SystemExit({status})'],
+                               tmp_path / 'node.out', err)
+    p.process = subprocess.Popen(p.argv)
+    p.process.wait()
+    return p
+
+
+def test_a_teardown_hang_in_destroy_node_is_not_a_failed_run(tmp_path) -> None:
+    """The watchdog ended a node inside rclpy's destroy_node, after it had closed: ok."""
+    assert supervisor.report([_exited(tmp_path, DUMP_IN_DESTROY, 1)]) == []
+
+
+def test_a_watchdog_dump_elsewhere_is_still_a_failure(tmp_path) -> None:
+    elsewhere = DUMP_IN_DESTROY.replace('1965 in destroy_node', '300 in spin_once')
+    elsewhere = elsewhere.replace('57 in destroy_node', '58 in flush')
+    assert len(supervisor.report([_exited(tmp_path, elsewhere, 1)])) == 1
+    assert len(supervisor.report([_exited(tmp_path, DUMP_IN_DESTROY, 2)])) == 1

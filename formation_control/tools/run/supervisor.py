@@ -253,6 +253,9 @@ def report(procs: Sequence[NodeProcess]) -> list[NodeProcess]:
         status = status_text(rc)
         if rc != 0 and _interrupted_while_starting(p):
             status = 'stopped while it was still starting'
+        elif rc != 0 and _hung_in_teardown(p):
+            status = ('ok (its teardown hung in rclpy destroy_node, after it had closed; '
+                      'its wind-down watchdog ended it)')
         elif rc != 0:
             failures.append(p)
         log(f'  {p.name:<12} pid {p.pid:<8} {status}')
@@ -260,6 +263,23 @@ def report(procs: Sequence[NodeProcess]) -> list[NodeProcess]:
         log(f'--- stderr of {p.name} ({p.stderr_path}), last lines:', sys.stderr)
         print(p.stderr_tail(), file=sys.stderr, flush=True)
     return failures
+
+
+def _hung_in_teardown(p: NodeProcess) -> bool:
+    """Whether ``p`` was ended by its watchdog (ros/runtime) inside rclpy's destroy_node.
+
+    It had closed by then (its summary out, its publishers flushed): a rare native hang
+    in Fast DDS entity deletion at exit (about 1 run in 80 here) costs nothing of the run.
+    """
+    if p.returncode != 1:
+        return False
+    lines = p.stderr_tail(40).splitlines()
+    for n, line in enumerate(lines):
+        if line.startswith('Timeout ('):
+            # faulthandler's dump follows: "Thread 0x... (most recent call first):", frames
+            return any('rclpy' in frame and frame.endswith('in destroy_node')
+                       for frame in lines[n + 1:])
+    return False
 
 
 def _interrupted_while_starting(p: NodeProcess) -> bool:
