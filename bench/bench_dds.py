@@ -68,8 +68,10 @@ def run_orchestrator(config: Path, mode: str, domain: int, extra: list[str], log
     """Run `formation-control run`, sample its followers, return the plant summary + usage."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_LOG_DIR=str(log_dir / 'ros'))
+    # a free domain, picked and locked by the orchestrator (``domain`` is kept for the log)
     cmd = [sys.executable, '-m', 'formation_control', 'run', '--config', str(config),
-           '--mode', mode, '--domain-id', str(domain), '--log-dir', str(log_dir), *extra]
+           '--mode', mode, '--log-dir', str(log_dir), *extra]
+    started = time.monotonic()
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     usage: dict[int, tuple[str, float, int]] = {}
@@ -79,7 +81,7 @@ def run_orchestrator(config: Path, mode: str, domain: int, extra: list[str], log
         while not done.is_set():
             for child in children_of(proc.pid):
                 got = sample(child)
-                if got is not None and 'follower' in got[0]:
+                if got is not None and 'formation_control' in got[0]:
                     old = usage.get(child)
                     usage[child] = (got[0], got[1], max(got[2], old[2] if old else 0))
             done.wait(0.2)
@@ -87,6 +89,7 @@ def run_orchestrator(config: Path, mode: str, domain: int, extra: list[str], log
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
     output, _ = proc.communicate()
+    command_s = time.monotonic() - started
     done.set()
     watcher.join()
     if proc.returncode != 0:
@@ -98,8 +101,17 @@ def run_orchestrator(config: Path, mode: str, domain: int, extra: list[str], log
                 summary = json.loads(line[len(SUMMARY_PREFIX):])
     if summary is None:
         raise RuntimeError(f'no plant summary in {log_dir}')
-    followers = [u for u in usage.values() if 'formation_control.nodes' in u[0]
-                 or 'follower_node' in u[0]]
+    summary['command_wall_s'] = command_s
+    followers = [u for u in usage.values() if 'follower_node' in u[0]]
+    # CPU per control step of each node (followers: the mean of their processes)
+    per_step: dict[str, float] = {}
+    for role in ('follower_node', 'leader_node', 'plant_node', 'recorder_node',
+                 'single-process-worker'):
+        found = [u[1] for u in usage.values() if role in u[0]]
+        if found:
+            name = role.replace('_node', '').replace('single-process-worker', 'system')
+            per_step[name] = 1e6 * sum(found) / len(found) / summary['steps']
+    summary['cpu_us_per_step'] = per_step
     if followers:
         summary['cpu_s_per_follower'] = sum(u[1] for u in followers) / len(followers)
         summary['peak_rss_mb_per_follower'] = max(u[2] for u in followers) / 1024
@@ -123,7 +135,9 @@ def main() -> int:
         engine_wall = time.perf_counter() - started
         results['engine'] = {'wall_s': engine_wall,
                              'real_time_factor': paper.scenario.duration / engine_wall}
-        for name, extra in (('separate', []), ('single_process', ['--single-process'])):
+        for name, extra in (('separate', []), ('separate_recorded', [
+                '--record', str(tmp_path / 'recorded'), '--no-figures']),
+                ('single_process', ['--single-process'])):
             s = run_orchestrator(paper_path, 'lockstep', domain, extra, tmp_path / name)
             s['engine_over_dds_speed_ratio'] = s['wall_s'] / engine_wall
             results[f'lockstep_{name}'] = s
@@ -147,10 +161,12 @@ def main() -> int:
     e = results['engine']
     print(f"in-process engine: paper 30 s in {e['wall_s']:.2f} s, real-time factor "
           f"{e['real_time_factor']:.1f}")
-    for name in ('separate', 'single_process'):
+    for name in ('separate', 'separate_recorded', 'single_process'):
         s = results[f'lockstep_{name}']
-        print(f"lockstep {name:>14}: real-time factor {s['real_time_factor']:.2f} "
-              f"({s['engine_over_dds_speed_ratio']:.1f}x slower than the engine)")
+        cpu = ', '.join(f'{k} {v:.0f}' for k, v in s.get('cpu_us_per_step', {}).items())
+        print(f"lockstep {name:>17}: real-time factor {s['real_time_factor']:.2f} "
+              f"({s['engine_over_dds_speed_ratio']:.1f}x slower than the engine), whole "
+              f"command {s['command_wall_s']:.1f} s; CPU us/step: {cpu}")
     print('\nrealtime 100 Hz:   N  misses[%]  latency p50/p99 [ms]  CPU s/follower  RSS MB')
     for s in results['realtime']:
         lat = s.get('latency_ms') or {}

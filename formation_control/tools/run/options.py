@@ -38,6 +38,18 @@ from formation_control.ros.share import default_config
 NodeParameters = dict[str, dict[str, Any]]
 
 
+#: ``--discovery-server`` given alone: the run starts a server of its own.
+START_SERVER = 'start'
+
+
+def check_server_address(address: str) -> None:
+    """Refuse a ``--discovery-server`` that is not HOST:PORT (ConfigError)."""
+    host, _, port = config.string(address, '--discovery-server').rpartition(':')
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError('--discovery-server', f'expected HOST:PORT (PORT in 1..65535), '
+                          f'got {address[:80]!r}')
+
+
 @dataclass(frozen=True)
 class RunOptions:
     """Every option of ``formation-control run``, with its default."""
@@ -65,6 +77,7 @@ class RunOptions:
     node_prefix: str | None = None           # command before every node's, {name} replaced
     namespace: str = ''                      # the fleet's namespace ('': the root), /NS
     secure: Path | None = None               # SROS2 keystore: security enabled, enforced
+    discovery_server: str | None = None      # 'start': a server of the run's; or HOST:PORT
 
     def __post_init__(self) -> None:
         """Check every option that does not need the scenario (ConfigError naming it)."""
@@ -86,6 +99,8 @@ class RunOptions:
             if value is not None:
                 config.positive(value, f'--{name.replace("_", "-")}')
                 config.number(value, f'--{name.replace("_", "-")}', hi=limits.MAX_TIMEOUT_S)
+        if self.discovery_server not in (None, START_SERVER):
+            check_server_address(self.discovery_server)
         if self.leader_silence is not None:
             start, end = self.leader_silence
             if not 0 <= start < end < float('inf'):
@@ -110,7 +125,8 @@ class RunOptions:
             stall_timeout=args.stall_timeout, allow_nodes=tuple(args.allow_node),
             params=tuple(parse_param(text) for text in args.param),
             node_prefix=args.node_prefix, namespace=args.namespace or '',
-            secure=Path(args.secure) if args.secure is not None else None)
+            secure=Path(args.secure) if args.secure is not None else None,
+            discovery_server=args.discovery_server)
 
     def replace(self, **changes: Any) -> RunOptions:
         """Return a copy with some options changed (checked again)."""
@@ -186,6 +202,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='DDS Security (SROS2): every node with ROS_SECURITY_KEYSTORE='
                         'KEYSTORE, ROS_SECURITY_ENABLE=true, ROS_SECURITY_STRATEGY=Enforce; '
                         'refused when the loaded Fast DDS has no security plugins')
+    parser.add_argument('--discovery-server', nargs='?', const=START_SERVER, default=None,
+                        metavar='HOST:PORT',
+                        help='discovery through Fast DDS\'s discovery server instead of '
+                        'multicast: alone, start fast-discovery-server for this run (on '
+                        '127.0.0.1; every interface with --network); HOST:PORT: use that '
+                        'running server (a multi-host team)')
     parser.add_argument('--single-process', action='store_true',
                         help='run all nodes in one process on one executor (for large N)')
     parser.add_argument('--network', action='store_true',

@@ -35,7 +35,7 @@ import yaml
 
 from formation_control.core.config import ConfigError, load_yaml_file
 from formation_control.core.params import Scenario
-from formation_control.ros import domain, security
+from formation_control.ros import discovery_server, domain, security
 from formation_control.ros.names import (
     CLOCK_TOPIC,
     EXECUTOR_ENV,
@@ -214,14 +214,19 @@ def run(options: RunOptions) -> int:
         log(f'refused: {exc}', sys.stderr)
         return EXIT_DOMAIN_BUSY
     try:
-        return _run(options, scn, parameters, log_dir, claim.domain_id)
+        with discovery_server.serving(options.discovery_server, options.network,
+                                      log_dir) as discovery_env:
+            return _run(options, scn, parameters, log_dir, claim.domain_id, discovery_env)
+    except discovery_server.DiscoveryServerError as exc:
+        log(f'--discovery-server: {exc}', sys.stderr)
+        return EXIT_FAILED
     finally:
         claim.release()
 
 
 def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
-         domain_id: int) -> int:
-    """Run on a claimed domain."""
+         domain_id: int, discovery_env: dict[str, str]) -> int:
+    """Run on a claimed domain (``discovery_env``: the discovery server's, if any)."""
     bag_path = options.bag_path
     if bag_path is not None and bag_path.exists():
         # like `simulate`: a bag of an earlier run is replaced, anything else is kept
@@ -238,6 +243,7 @@ def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
     env = run_environment(domain_id, options.network, log_dir / 'ros', options.executor)
     if options.secure is not None:
         env.update(security.security_environment(options.secure))
+    env.update(discovery_env)
     procs = node_processes(scn, params_file, log_dir, options.single_process,
                            bag_path is not None, options.node_prefix, options.namespace)
     plant = procs[-1]
@@ -248,7 +254,9 @@ def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
     started = time.monotonic()
     with interrupt.installed():
         log(f'{options.mode} run of {len(scn.robot_ids)} followers, {scn.steps} steps, '
-            f'{len(procs)} process(es), ROS_DOMAIN_ID={domain_id}, logs in {log_dir}')
+            f'{len(procs)} process(es), ROS_DOMAIN_ID={domain_id}, logs in {log_dir}'
+            + (f', discovery server {discovery_env["ROS_DISCOVERY_SERVER"]}'
+               if discovery_env else ''))
         refused = None
         try:
             supervisor.start(procs, env, log_dir / 'processes.json')
