@@ -158,7 +158,8 @@ class LeaderNode(FormationNode):
         # step k+1 too, one tick ahead: a linked follower then has the leader's state of its
         # next step before the pose comes, which takes the leader's hop off each step's
         # critical path (a state is used at its own step only: core.inbox)
-        for m in range(max(k, self.ahead_step + 1), min(k + 1, self.final_step) + 1):
+        last = k + 1 if k + 1 <= self.final_step else k     # a tick past the end: its own
+        for m in range(max(k, self.ahead_step + 1), last + 1):
             self.ahead_step = m
             if self.silent_at(m * self.period):
                 self.withheld += 1
