@@ -85,7 +85,10 @@ def _every_node_reports(tmp_path: Path, shm_leftovers: set[Path]) -> None:
             if not all(p.status(n) is not None and p.status(n).level == OK for n in nodes):
                 return False
             follower = values_of(p.status('/robot_1/follower'))
-            return int(values_of(p.status('/plant'))['step']) > 100 \
+            # statuses come at 1 Hz: the recorder's may predate the topics it then took
+            reported = all(keys <= set(values_of(p.status(name))) for name, keys in (
+                ('/plant', PLANT_KEYS), ('/leader', LEADER_KEYS), ('/recorder', RECORDER_KEYS)))
+            return int(values_of(p.status('/plant'))['step']) > 100 and reported \
                 and int(follower['step']) > 100 and float(follower['rate_hz:/robot_1/pose']) > 0
 
         p.spin_until(running, 'every node OK and running', proc)
