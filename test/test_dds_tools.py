@@ -247,8 +247,7 @@ def test_replay_clock_drives_a_sim_time_leader(module_tmp: Path, near: tuple[Pat
     """``replay --clock`` of the recorded run drives a live leader node on sim time.
 
     The clock ticks at each distinct timestamp of the bag (when the recorder received
-    something, in its sim time), the leader publishes the state of each tick's step and of
-    the step after it.
+    something, in its sim time), the leader publishes the state of each tick's step.
     """
     config, scn = near
     source, _ = original
@@ -285,13 +284,10 @@ def test_replay_clock_drives_a_sim_time_leader(module_tmp: Path, near: tuple[Pat
     # while it is busy at its start, so not every tick is required
     period_ns = round(scn.scenario.control_period * 1e9)
     ticks = {(t + period_ns // 2) // period_ns * period_ns for t in timeline}
-    # and one tick ahead: the state of the step after each tick, up to the run's last
-    last_ns = (scn.steps - 1) * period_ns
-    ahead = {t + period_ns for t in ticks if t + period_ns <= last_ns}
     followed, recorded = leader_messages(out), leader_messages(source)
-    assert set(followed) <= ticks | ahead
-    assert max(followed) == max(ticks | ahead)
-    assert len(ticks & set(followed)) >= 0.95 * len(ticks), sorted(ticks - set(followed))
+    assert set(followed) <= ticks
+    assert max(followed) == max(ticks)
+    assert len(followed) >= 0.95 * len(ticks), sorted(ticks - set(followed))
     assert all(followed[t] == recorded[t] for t in followed)
 
 

@@ -2,8 +2,7 @@
 
 On /clock stamped ``t_k`` it publishes /leader/state (nav_msgs/Odometry: x, y, yaw
 quaternion, twist linear.x = v, angular.z = omega) of ``core.leader.leader_state`` at
-``t = k * control_period`` and, one tick ahead, at ``t_{k+1}`` (up to the scenario's last
-step; each state once), the same values ``core.engine.leader_message`` feeds the
+``t = k * control_period``, the same value ``core.engine.leader_message`` feeds the
 engine (a tick more than ``clock_jump_max`` ahead of the last one is dropped as
 ``future_stamp`` and counted). Driven by /clock subscriptions (not a timer), in both
 modes: a reliable one (the plant's ticks, none lost) and a best-effort one (a /clock as
@@ -107,8 +106,6 @@ class LeaderNode(FormationNode):
         self.stall_timeout = self.declare(STALL_TIMEOUT)
         self.clock_jump_max = self.declare(CLOCK_JUMP_MAX)
         self.last_step = -1
-        self.ahead_step = -1                 # the last step whose state went out (or withheld)
-        self.final_step = scn.steps - 1      # no state after the run's last step
         self.published = 0
         self.withheld = 0
         self._encoder = codec.OdometryEncoder(LEADER_CHILD_FRAME)
@@ -155,18 +152,12 @@ class LeaderNode(FormationNode):
             return
         self.last_step = k
         self.progressed()
-        # step k+1 too, one tick ahead: a linked follower then has the leader's state of its
-        # next step before the pose comes, which takes the leader's hop off each step's
-        # critical path (a state is used at its own step only: core.inbox)
-        last = k + 1 if k + 1 <= self.final_step else k     # a tick past the end: its own
-        for m in range(max(k, self.ahead_step + 1), last + 1):
-            self.ahead_step = m
-            if self.silent_at(m * self.period):
-                self.withheld += 1
-                continue
-            state = leader_state(self.params, m * self.period)
-            self._pub.publish(self._encoder.encode(m * self.period_ns, state))
-            self.published += 1
+        if self.silent_at(k * self.period):
+            self.withheld += 1
+            return
+        state = leader_state(self.params, k * self.period)
+        self._pub.publish(self._encoder.encode(k * self.period_ns, state))
+        self.published += 1
 
     # -- parameters ---------------------------------------------------------------------------
     def _window_after(self, params: list[Parameter]) -> tuple[float, float]:

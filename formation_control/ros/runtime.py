@@ -96,6 +96,10 @@ def spin_until_done(executor: Executor, nodes: Sequence[FormationNode],
         executor.spin_once(timeout_sec=timeout_sec)
 
 
+#: Spins in a row that take no queued message before a draining node counts as drained.
+DRAIN_IDLE_SPINS = 5
+
+
 def wind_down(executor: Executor, nodes: Iterable[FormationNode],
               flush_timeout: float = 2.0, drain_timeout: float = 5.0) -> None:
     """Flush every node's publishers, let draining nodes take what is queued, close all."""
@@ -105,12 +109,13 @@ def wind_down(executor: Executor, nodes: Iterable[FormationNode],
         for node in nodes:
             node.flush(deadline)
         if any(n.drains_input for n in nodes):
-            end = time.monotonic() + drain_timeout
-            while time.monotonic() < end:
+            # a spin that wrote nothing may have run a timer or another topic's callback:
+            # drained once DRAIN_IDLE_SPINS spins in a row wrote nothing (or at the timeout)
+            end, idle = time.monotonic() + drain_timeout, 0
+            while time.monotonic() < end and idle < DRAIN_IDLE_SPINS:
                 before = sum(n.pending_count for n in nodes)
                 executor.spin_once(timeout_sec=0.05)
-                if sum(n.pending_count for n in nodes) == before:
-                    break
+                idle = idle + 1 if sum(n.pending_count for n in nodes) == before else 0
     for node in nodes:
         node.close()
 
