@@ -210,7 +210,11 @@ def echoed_message(result: Result) -> Any:
     text, separator, _ = result.stdout.partition('\n---')
     if not separator:
         return None
-    return yaml.safe_load(text)
+    # Fast DDS logs its own errors to stdout (colour codes, "[RTPS_TRANSPORT_SHM Error]
+    # Failed init_port ..." when /dev/shm is contended): not part of the message
+    lines = [line for line in text.splitlines()
+             if not (line.startswith('\x1b[') and 'Error]' in line)]
+    return yaml.safe_load('\n'.join(lines))
 
 
 def endpoints_of(info: Result) -> dict[str, set[str]]:
