@@ -65,7 +65,7 @@ from formation_control.ros.names import (
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import STREAM_DEPTH, estimate_input_qos, estimate_qos
+from formation_control.ros.qos import estimate_input_qos, estimate_qos
 
 #: How often the lockstep timeouts are checked [s] (wall).
 CHECK_PERIOD_S = 0.1
@@ -300,14 +300,12 @@ class FollowerNode(FormationNode):
         # the age first: a neighbour holds the estimate until its age is there
         self._age_pub.publish(self._age_encoder.encode(t_ns, self.inbox.info_age))
         self._estimate_pub.publish(self._estimate_encoder.encode(t_ns, out.leader_estimate))
-        # inspection topics: encoded only while something reads them (a recorder, an echo),
-        # and over the first steps, whose history (transient local) a late reader still gets
-        early = k < STREAM_DEPTH
-        if self._cmd_pub is not None and (early or self._cmd_pub.get_subscription_count()):
+        # inspection topics: encoded only while read (and over the first steps)
+        if self._cmd_pub is not None and self.read_at(self._cmd_pub, k):
             self._cmd_pub.publish(self._twist_encoder.encode(t_ns, out.cmd))
-        if early or self._state_pub.get_subscription_count():
+        if self.read_at(self._state_pub, k):
             self._state_pub.publish(self._state_encoder.encode(t_ns, out.state_estimate))
-        if early or self._disturbance_pub.get_subscription_count():
+        if self.read_at(self._disturbance_pub, k):
             self._disturbance_pub.publish(self._vector_encoder.encode(
                 t_ns, out.disturbance_estimate))
         elapsed = (time.perf_counter() - started) * 1e3

@@ -70,7 +70,7 @@ from formation_control.ros.names import (
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import STREAM_DEPTH, clock_qos, scenario_qos
+from formation_control.ros.qos import clock_qos, scenario_qos
 
 #: How often the graph (before step 0) and the follower timeouts are checked [s].
 CHECK_PERIOD_S = 0.02
@@ -243,15 +243,13 @@ class PlantNode(FormationNode):
         qz, qw = yaw_to_quaternion(wrap(truth[:, 2]))
         disturbance = model.disturbance(self.coeffs, k * self.period)
         self._clock_pub.publish(codec.encode_clock(t_ns))
-        early = k < STREAM_DEPTH
         for n in range(len(self.ids)):
             self._pose_pubs[n].publish(self._pose_encoder.encode(
                 t_ns, truth[n, 0], truth[n, 1], qz[n], qw[n]))
-            # evaluation topics: encoded only while something reads them (recorder, markers)
-            # and over the first steps, whose history (transient local) a late reader gets
-            if early or self._truth_pubs[n].get_subscription_count():
+            # evaluation topics: encoded only while read (and over the first steps)
+            if self.read_at(self._truth_pubs[n], k):
                 self._truth_pubs[n].publish(self._truth_encoders[n].encode(t_ns, truth[n]))
-            if early or self._disturbance_pubs[n].get_subscription_count():
+            if self.read_at(self._disturbance_pubs[n], k):
                 self._disturbance_pubs[n].publish(self._vector_encoder.encode(
                     t_ns, disturbance[n]))
         self._awaited = {n for n, live in enumerate(self.live) if live}

@@ -184,6 +184,15 @@ class FormationNode(Node):
             self.get_logger().error(f'no progress: {what} for {timeout} s; ending the run')
             self.exit_code = EXIT_STALLED
 
+    @staticmethod
+    def read_at(pub: Publisher, k: int) -> bool:
+        """Whether an inspection topic is published at step k.
+
+        Over the first STREAM_DEPTH steps (the history a late transient-local reader gets),
+        then only while something reads it (its matched count).
+        """
+        return k < STREAM_DEPTH or pub.get_subscription_count() > 0
+
     def steady_timer(self, period_s: float, callback: Callable[[], None]) -> Timer:
         """Create a timer on the steady wall clock (not sim time)."""
         return self.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
