@@ -185,7 +185,10 @@ def set_parameter(cli: Cli, node: str, name: str, value: str) -> Result:
     """``ros2 param set NODE NAME VALUE``, repeated while the node is not discovered yet."""
     result = cli.run_until(('param', 'set', node, name, value), node_found, spin_s=1.0)
     if not node_found(result):
-        pytest.fail(f'ros2 param set did not find {node}:\n{result}')
+        # what the graph held then: a node missing from the list ended or never joined
+        listed = cli.run('node', 'list', spin_s=2.0)
+        pytest.fail(f'ros2 param set did not find {node}:\n{result}\n'
+                    f'ros2 node list then:\n{listed}')
     return result
 
 
@@ -919,6 +922,7 @@ def test_plant_duration_is_effective_or_read_only(team: Team) -> None:
 def test_markers_publish_rate_is_effective_or_read_only(team: Team) -> None:
     from visualization_msgs.msg import MarkerArray
 
+    require_alive(team.procs)
     rate = 2.0
     result = set_parameter(team.cli, '/markers', 'publish_rate', repr(rate))
     try:
