@@ -3,7 +3,9 @@
 In one run, so that the ratios compare on a shared machine:
 - lockstep real-time factor of the paper scenario: separate processes and single process,
   with the in-process engine measured right before (the ratio is reported);
-- realtime mode at 100 Hz for N = 3, 10, 30 followers: deadline misses, pose-to-effort
+- realtime mode at 100 Hz for teams up the ladder 3, 5, 8, 10, 15, 20, 30 (separate processes
+  and single process, each until a size misses >= 0.5 % of its deadlines; separate
+  processes at least to 20): deadline misses, pose-to-effort
   latency (median, p99) where the plant reports it, and CPU seconds and peak memory per
   follower process (sampled from /proc while the run goes).
 Writes bench/results_dds.json and prints a table. Every run is local to this host
@@ -118,10 +120,30 @@ def run_orchestrator(config: Path, mode: str, domain: int, extra: list[str], log
     return summary
 
 
+#: Realtime team sizes tried, smallest first.
+LADDER = (3, 5, 8, 10, 15, 20, 30)
+#: The deadline-miss share a realtime team may have [%] (issue 13's goal).
+MISS_GOAL_PERCENT = 0.5
+#: Separate processes are measured up to this size even after a size missed too much.
+MUST_MEASURE = 20
+
+
+def largest_passing(runs: list[dict]) -> int:
+    """Largest team size of ``runs`` (ascending) with every size up to it under the goal."""
+    largest = 0
+    for s in runs:
+        if s['deadline_miss_percent'] >= MISS_GOAL_PERCENT:
+            break
+        largest = s['followers']
+    return largest
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--quick', action='store_true', help='fewer and shorter runs')
     parser.add_argument('--out', default=str(ROOT / 'bench' / 'results_dds.json'))
+    parser.add_argument('--lockstep-only', action='store_true',
+                        help='only the lockstep runs (an A/B comparison of a change)')
     args = parser.parse_args()
     paper_path = ROOT / 'config' / 'paper.yaml'
     paper = load_scenario(paper_path)
@@ -142,20 +164,34 @@ def main() -> int:
             s['engine_over_dds_speed_ratio'] = s['wall_s'] / engine_wall
             results[f'lockstep_{name}'] = s
             domain += 1
-        results['realtime'] = []
-        sizes = (3, 10) if args.quick else (3, 10, 30)
-        for n in sizes:
-            scn = paper if n == 3 else validate(team_scenario(paper, n, seed=n))
-            duration = 5.0 if args.quick else 10.0
-            config = tmp_path / f'team_{n}.yaml'
-            config.write_text(yaml.safe_dump(scn.to_dict(), sort_keys=False))
-            s = run_orchestrator(config, 'realtime', domain, ['--duration', str(duration)],
-                                 tmp_path / f'realtime_{n}')
-            misses = sum(s['deadline_misses'].values())
-            s['followers'] = n
-            s['deadline_miss_percent'] = 100.0 * misses / (n * s['steps'])
-            results['realtime'].append(s)
-            domain += 1
+        # realtime: team sizes up the ladder; separate processes always up to MUST_MEASURE
+        # (the goal's size), then, like the single process, until a size misses too much
+        sizes = () if args.lockstep_only else (3, 10) if args.quick else LADDER
+        duration = 5.0 if args.quick else 10.0
+        for layout, extra in (('separate', []), ('single_process', ['--single-process'])):
+            runs: list[dict] = []
+            for n in sizes:
+                scn = paper if n == 3 else validate(team_scenario(paper, n, seed=n))
+                config = tmp_path / f'team_{n}.yaml'
+                config.write_text(yaml.safe_dump(scn.to_dict(), sort_keys=False))
+                s = run_orchestrator(config, 'realtime', domain,
+                                     ['--duration', str(duration), *extra],
+                                     tmp_path / f'realtime_{layout}_{n}')
+                misses = sum(s['deadline_misses'].values())
+                s['followers'] = n
+                s['deadline_miss_percent'] = 100.0 * misses / (n * s['steps'])
+                runs.append(s)
+                domain += 1
+                if s['deadline_miss_percent'] >= MISS_GOAL_PERCENT and (
+                        layout != 'separate' or n >= MUST_MEASURE):
+                    break
+            if not runs:
+                continue
+            key = 'realtime' if layout == 'separate' else f'realtime_{layout}'
+            results[key] = runs
+            results[f'largest_team_under_{MISS_GOAL_PERCENT}_percent_misses'] = {
+                **results.get(f'largest_team_under_{MISS_GOAL_PERCENT}_percent_misses', {}),
+                layout: largest_passing(runs)}
     Path(args.out).write_text(json.dumps(results, indent=2) + '\n')
 
     e = results['engine']
@@ -167,13 +203,19 @@ def main() -> int:
         print(f"lockstep {name:>17}: real-time factor {s['real_time_factor']:.2f} "
               f"({s['engine_over_dds_speed_ratio']:.1f}x slower than the engine), whole "
               f"command {s['command_wall_s']:.1f} s; CPU us/step: {cpu}")
-    print('\nrealtime 100 Hz:   N  misses[%]  latency p50/p99 [ms]  CPU s/follower  RSS MB')
-    for s in results['realtime']:
-        lat = s.get('latency_ms') or {}
-        lat_text = f"{lat.get('p50', float('nan')):.2f}/{lat.get('p99', float('nan')):.2f}"
-        print(f"{'':>17}{s['followers']:>4} {s['deadline_miss_percent']:>9.3f} "
-              f"{lat_text:>21} {s.get('cpu_s_per_follower', float('nan')):>15.2f} "
-              f"{s.get('peak_rss_mb_per_follower', float('nan')):>7.1f}")
+    for key in ('realtime', 'realtime_single_process'):
+        if key not in results:
+            continue
+        print(f'\n{key} 100 Hz:   N  misses[%]  latency p50/p99 [ms]  CPU s/follower  RSS MB')
+        for s in results[key]:
+            lat = s.get('latency_ms') or {}
+            lat_text = f"{lat.get('p50', float('nan')):.2f}/{lat.get('p99', float('nan')):.2f}"
+            print(f"{'':>17}{s['followers']:>4} {s['deadline_miss_percent']:>9.3f} "
+                  f"{lat_text:>21} {s.get('cpu_s_per_follower', float('nan')):>15.2f} "
+                  f"{s.get('peak_rss_mb_per_follower', float('nan')):>7.1f}")
+    largest = results.get(f'largest_team_under_{MISS_GOAL_PERCENT}_percent_misses', {})
+    print(f'\nlargest realtime team under {MISS_GOAL_PERCENT} % misses: '
+          + ', '.join(f'{k} {v}' for k, v in largest.items()))
     print(f'\nwrote {args.out}')
     return 0
 

@@ -245,3 +245,51 @@ def test_help_prints_every_parameter_without_starting_ros(
         assert re.search(rf'(?<![\w.]){re.escape(name)}(?![\w.])', out), name
     for spec in node_module.PARAMETERS:
         assert f'\n  {spec.name} (' in out, spec.name
+
+
+def clock_subscriptions(node: Any) -> list[str]:
+    """Topics of the node's own subscriptions that are /clock (its TimeSource's included)."""
+    return [sub.topic_name for sub in node.subscriptions if sub.topic_name == '/clock']
+
+
+def test_a_follower_takes_its_sim_time_from_its_poses_not_from_clock(context: Any,
+                                                                     tmp_path: Path) -> None:
+    from formation_control.ros import codec
+
+    node = make(context, 'follower', tmp_path, robot_id=2, use_sim_time=True)
+    try:
+        assert clock_subscriptions(node) == []      # no TimeSource /clock reader
+        assert node.get_clock().ros_time_is_active
+        period_ns = node.period_ns
+        node.on_pose(codec.PoseEncoder().encode(7 * period_ns, 1.0, 2.0, 0.0, 1.0))
+        assert node.get_clock().now().nanoseconds == 7 * period_ns
+        node.on_pose(codec.PoseEncoder().encode(3 * period_ns, 1.0, 2.0, 0.0, 1.0))  # stale
+        assert node.get_clock().now().nanoseconds == 7 * period_ns
+        # use_sim_time false: the wall clock, as with rclpy's TimeSource; true again: sim
+        assert set_one(node, 'use_sim_time', False).successful
+        assert not node.get_clock().ros_time_is_active
+        assert node.get_clock().now().nanoseconds > 10**18
+        assert set_one(node, 'use_sim_time', True).successful
+        assert clock_subscriptions(node) == []
+        assert node.get_clock().now().nanoseconds == 7 * period_ns
+    finally:
+        node.close()
+        node.destroy_node()
+
+
+def test_the_leader_takes_its_sim_time_from_the_ticks_it_accepts(context: Any,
+                                                                tmp_path: Path) -> None:
+    from formation_control.ros import codec
+
+    node = make(context, 'leader', tmp_path)
+    try:
+        # its own /clock readers (reliable once matched, best effort now); no TimeSource
+        assert len(clock_subscriptions(node)) == 1
+        period_ns = node.period_ns
+        node._on_clock(codec.encode_clock(5 * period_ns))
+        assert node.get_clock().now().nanoseconds == 5 * period_ns
+        node._on_clock(codec.encode_clock(5 * period_ns + 1000 * 10**9))   # a jump: dropped
+        assert node.get_clock().now().nanoseconds == 5 * period_ns
+    finally:
+        node.close()
+        node.destroy_node()

@@ -61,7 +61,6 @@ from formation_control.ros.names import (
     period_ns,
     robot_frame,
     robot_topic,
-    step_of,
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
@@ -104,6 +103,7 @@ class FollowerNode(FormationNode):
     def __init__(self, **kwargs: Any) -> None:
         """Declare the parameters; create the subscriptions (graph edges) and topics."""
         super().__init__(FOLLOWER_NODE, **kwargs)
+        self.clock_from_steps()              # the time of its newest pose
         self.default_use_sim_time(True)
         scn, self.robot_id, self.neighbour_ids = declare_robot(self, self.declare_scenario())
         self.mode = self.declare(parameters.MODE)
@@ -203,9 +203,8 @@ class FollowerNode(FormationNode):
 
     # -- inputs -------------------------------------------------------------------------------
     def _reference_step(self) -> int:
-        """Return the node's current step: its sim clock, or its newest pose if later."""
-        now = step_of(self.get_clock().now().nanoseconds, self.period_ns)
-        return max(now, self.inbox.newest_pose, self.step_index)
+        """Return the node's current step: its newest pose (its sim clock), or its last step."""
+        return max(self.inbox.newest_pose, self.step_index)
 
     def _future_steps(self) -> int:
         return int(round(self.future_tolerance / self.period))
@@ -227,6 +226,7 @@ class FollowerNode(FormationNode):
         if not self._counted(self.pose_topic, verdict):
             return
         assert isinstance(verdict, Accepted)
+        self.advance_clock(verdict.step * self.period_ns)     # a newer pose than any before
         if self.mode == 'realtime':
             self._realtime_step(verdict.step, verdict.values)
             return

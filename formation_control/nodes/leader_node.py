@@ -94,6 +94,7 @@ class LeaderNode(FormationNode):
     def __init__(self, **kwargs: Any) -> None:
         """Declare the parameters, create the /clock subscription and the state topic."""
         super().__init__(LEADER_NODE, **kwargs)
+        self.clock_from_steps()              # the time of its newest tick
         self.default_use_sim_time(True)
         scn = self.declare_scenario()
         # the run's mode, as every node of it gets (the leader acts the same in both)
@@ -151,6 +152,7 @@ class LeaderNode(FormationNode):
                              f'{self.last_step} to {k}')
             return
         self.last_step = k
+        self.advance_clock(k * self.period_ns)
         self.progressed()
         if self.silent_at(k * self.period):
             self.withheld += 1

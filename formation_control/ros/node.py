@@ -14,6 +14,7 @@ from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
+from rclpy.time import Time
 from rclpy.timer import Timer
 
 from formation_control.core.params import Scenario
@@ -72,6 +73,24 @@ class FormationNode(Node):
         overrides = getattr(self, '_parameter_overrides', {})
         if 'use_sim_time' not in overrides:
             self.set_parameters([Parameter('use_sim_time', value=enabled)])
+
+    def clock_from_steps(self) -> None:
+        """Let the steps this node takes set its sim time, not a /clock subscription of its own.
+
+        With ``use_sim_time`` (true or false, as given) the node's ROS clock reads what it
+        reads with rclpy's TimeSource, but :meth:`advance_clock` sets it from each step's
+        stamp: the plant's /clock tick and the step input (a pose, a tick) carry the same
+        time, and the TimeSource's /clock callback cost one more rclpy callback per step
+        (0.2-0.5 ms of CPU). Also, a stranger's /clock can no longer move this node's time.
+        """
+        # the TimeSource keeps its use_sim_time parameter callback and its clock; detached,
+        # it makes no /clock subscription (and drops one made from the overrides)
+        self._time_source.detach_node()
+
+    def advance_clock(self, t_ns: int) -> None:
+        """Set the node's sim time to ``t_ns`` (see :meth:`clock_from_steps`)."""
+        self.get_clock().set_ros_time_override(Time(nanoseconds=t_ns,
+                                                    clock_type=ClockType.ROS_TIME))
 
     # -- names --------------------------------------------------------------------------------
     @property
