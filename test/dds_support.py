@@ -120,19 +120,24 @@ class Processes:
 
     def start_nodes(self, config: Path, *, leader: bool = True, wait_for_recorder: bool = False,
                     mode: str = 'lockstep', duration: float | None = None,
-                    overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+                    overrides: dict[str, dict[str, Any]] | None = None,
+                    exact: bool = False) -> dict[str, Any]:
         """Start the run's nodes the way ``formation-control run`` does; return them by name.
 
         Uses the orchestrator's own parameters and process list; ``leader=False`` leaves
         the leader out (something else stands in for it), ``wait_for_recorder`` makes the
         plant wait for a node named ``recorder`` subscribed to every topic of the run;
-        ``overrides``: node (``/plant``, ``/robot_1/follower``) -> parameters to set.
+        ``overrides``: node (``/plant``, ``/robot_1/follower``) -> parameters to set;
+        ``exact``: the generous wall timeouts of a run that must equal the engine
+        (``test_dds_system.EXACT_TIMEOUTS``).
         """
         from formation_control.tools.run import orchestrator, supervisor
         from formation_control.tools.run.options import RunOptions, prepare
 
+        timeouts = ({'neighbour_timeout': 30.0, 'follower_timeout': 60.0,
+                     'stall_timeout': 100.0} if exact else {})
         scn, params = prepare(RunOptions(config=config, mode=mode, duration=duration,
-                                         domain_id=self.domain_id))
+                                         domain_id=self.domain_id, **timeouts))
         params['/plant']['ros__parameters']['wait_for_recorder'] = wait_for_recorder
         # a stand-in leader (a replay) has no reliable /clock subscription of its own
         params['/plant']['ros__parameters']['wait_for_leader_match'] = leader

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 from test_dds_system import (
+    EXACT_TIMEOUTS,
     PAPER,
     RUN_TIMEOUT_S,
     TOLERANCE,
@@ -77,10 +78,10 @@ def test_two_fleets_on_one_domain_each_equal_the_engine(tmp_path: Path) -> None:
     domain_id = next_domain_id()
     with orchestrator(tmp_path, configs['a'], '--duration', str(duration), '--record',
                       str(tmp_path / 'a'), '--no-figures', '--namespace', '/fleet_a',
-                      domain_id=domain_id, name='a') as a, \
+                      *EXACT_TIMEOUTS, domain_id=domain_id, name='a') as a, \
             orchestrator(tmp_path, configs['b'], '--duration', str(duration), '--record',
                          str(tmp_path / 'b'), '--no-figures', '--namespace', '/fleet_b',
-                         domain_id=domain_id, name='b') as b:
+                         *EXACT_TIMEOUTS, domain_id=domain_id, name='b') as b:
         a.wait(timeout=RUN_TIMEOUT_S)
         b.wait(timeout=RUN_TIMEOUT_S)
         assert a.returncode == 0, output(a)

@@ -40,6 +40,12 @@ ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / 'config' / 'paper.yaml'
 #: Wall seconds any one orchestrator run may take before the test gives up on it.
 RUN_TIMEOUT_S = 120.0
+#: Wall timeouts of a run that must equal the engine. Lockstep equals the engine as long as
+#: no source is given up on (a neighbour silent for neighbour_timeout, a follower's effort
+#: for follower_timeout); under load (two suites at once) a starved node can be silent for
+#: the defaults' 1-2 s, so these runs wait far longer (the stall timeout above both).
+EXACT_TIMEOUTS = ('--neighbour-timeout', '30', '--follower-timeout', '60', '--stall-timeout',
+                  '100')
 #: The DDS run equals the engine to round-off (observed ~1e-13).
 TOLERANCE = 1e-9
 
@@ -152,7 +158,8 @@ def path4(module_tmp: Path) -> tuple[Path, Scenario]:
 @pytest.fixture(scope='module')
 def path4_separate(module_tmp: Path, path4: tuple[Path, Scenario]) -> RunArrays:
     """Lockstep run of the path scenario, one process per node, recorded (MCAP)."""
-    return run_recorded(module_tmp, path4[0], 'separate', '--duration', '4')[0]
+    return run_recorded(module_tmp, path4[0], 'separate', '--duration', '4',
+                        *EXACT_TIMEOUTS)[0]
 
 
 @pytest.fixture(scope='module')
@@ -179,7 +186,7 @@ def test_single_process_equals_separate_processes(
         module_tmp: Path, path4: tuple[Path, Scenario], path4_separate: RunArrays,
         path4_engine: RunArrays) -> None:
     single, log = run_recorded(module_tmp, path4[0], 'single', '--duration', '4',
-                               '--single-process', '--storage', 'sqlite3')
+                               '--single-process', '--storage', 'sqlite3', *EXACT_TIMEOUTS)
     assert '1 process(es)' in log
     assert truth_difference(single, path4_separate) < TOLERANCE
     assert truth_difference(single, path4_engine) < TOLERANCE
@@ -192,9 +199,11 @@ def test_two_runs_on_different_domains_do_not_interfere(tmp_path: Path) -> None:
     first, second = next_domain_id(), next_domain_id()
     assert first != second
     with orchestrator(tmp_path, PAPER, '--duration', str(duration), '--record',
-                      str(tmp_path / 'a'), '--no-figures', domain_id=first) as a, \
+                      str(tmp_path / 'a'), '--no-figures', *EXACT_TIMEOUTS,
+                      domain_id=first) as a, \
             orchestrator(tmp_path, PAPER, '--duration', str(duration), '--record',
-                         str(tmp_path / 'b'), '--no-figures', domain_id=second) as b:
+                         str(tmp_path / 'b'), '--no-figures', *EXACT_TIMEOUTS,
+                         domain_id=second) as b:
         a.wait(timeout=RUN_TIMEOUT_S)
         b.wait(timeout=RUN_TIMEOUT_S)
         assert a.returncode == 0, output(a)

@@ -113,7 +113,7 @@ def original(module_tmp: Path, near: tuple[Path, Scenario]) -> tuple[Path, str]:
     domain_id = next_domain_id()
     with Processes(module_tmp, domain_id) as procs:
         recorder = procs.cli('record_original', *record_args(out, domain_id))
-        nodes = procs.start_nodes(near[0], wait_for_recorder=True)
+        nodes = procs.start_nodes(near[0], wait_for_recorder=True, exact=True)
         plant = nodes['plant'].process
         plant.wait(timeout=RUN_TIMEOUT_S)
         assert plant.returncode == 0, nodes['plant'].stderr_tail()

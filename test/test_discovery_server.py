@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 from test_dds_system import (
+    EXACT_TIMEOUTS,
     PAPER,
     TOLERANCE,
     next_domain_id,
@@ -53,7 +54,8 @@ def test_a_run_on_its_own_discovery_server_equals_the_engine(tmp_path: Path) -> 
     if discovery_server.find_executable() is None:
         pytest.skip(f'no {discovery_server.EXECUTABLE} here')
     domain_id = next_domain_id()
-    run, log = run_recorded(tmp_path, PAPER, 'ds', '--duration', '3', '--discovery-server',
+    run, log = run_recorded(tmp_path, PAPER, 'ds', '--duration', '3', *EXACT_TIMEOUTS,
+                            '--discovery-server',
                             domain_id=domain_id)
     assert 'discovery server 127.0.0.1:' in log, log
     server_log = (tmp_path / 'ds' / 'logs' / 'discovery_server.log').read_text()

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import pytest
 from test_dds_system import (
+    EXACT_TIMEOUTS,
     PAPER,
     RUN_TIMEOUT_S,
     TOLERANCE,
@@ -142,7 +143,8 @@ def test_formation_over_a_closed_network_of_namespaces(tmp_path: Path, faults: s
     env = {'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
     with closed_network(prefix, names, NETEM[faults]):
         with run_orchestrator(tmp_path, PAPER, '--duration', str(DURATION_S), '--record',
-                              str(record), '--no-figures', '--network', '--node-prefix',
+                              str(record), '--no-figures', *EXACT_TIMEOUTS, '--network',
+                              '--node-prefix',
                               f'ip netns exec {prefix}{{name}}',
                               domain_id=next_domain_id(), env=env) as proc:
             proc.wait(timeout=RUN_TIMEOUT_S)
