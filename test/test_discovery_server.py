@@ -97,7 +97,9 @@ def test_simple_discovery_does_not_see_the_clients_of_a_server(tmp_path: Path) -
             '    rclpy.spin_once(n, timeout_sec=0.1)\n'
             'print("client_node" in n.get_node_names())\n')],
             env=probe_env, capture_output=True, text=True, timeout=60)
-        assert seen.stdout.strip() == 'True', seen
+        # the last line: Fast DDS prints its own errors to stdout (a contended /dev/shm:
+        # "[RTPS_TRANSPORT_SHM Error] Failed init_port ...") before the answer
+        assert seen.stdout.strip().splitlines()[-1:] == ['True'], seen
         # ... a participant on simple discovery of the same domain does not
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=int(domain_id))

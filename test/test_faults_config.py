@@ -20,6 +20,7 @@ import os
 import random
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -158,6 +159,11 @@ def test_the_marker_check_sees_a_started_process() -> None:
                              stdin=subprocess.PIPE, env={**os.environ, 'FC_CONFIG_TEST_MARKER':
                                                          marker.split('=')[1]})
     try:
+        # Popen returns once the child's exec has begun; the kernel sets up its new
+        # environment a moment later (empty /proc/PID/environ until then): wait for it
+        deadline = time.monotonic() + 30.0
+        while child.pid not in _processes_with(marker) and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert child.pid in _processes_with(marker)
     finally:
         child.communicate(b'')
