@@ -400,8 +400,10 @@ def test_record_ends_by_duration_and_by_sigterm_with_a_readable_bag(
 
     domain_id, procs = running_system
     timed_out, terminated = module_tmp / 'by_duration', module_tmp / 'by_sigterm'
+    # --duration counts from the command's start: under load, start-up and discovery can
+    # take seconds of it before the first message
     timed = procs.cli('record_duration', 'record', '--out', str(timed_out), '--duration',
-                      '2', '--topics', '/clock', '/leader/state', '--domain-id', str(domain_id),
+                      '8', '--topics', '/clock', '/leader/state', '--domain-id', str(domain_id),
                       '--storage', 'sqlite3')
     stopped = procs.cli('record_sigterm', 'record', '--out', str(terminated), '--domain-id',
                         str(domain_id), '--node-name', 'stopped_by_sigterm')

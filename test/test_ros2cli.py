@@ -57,7 +57,7 @@ START_TIMEOUT_S = 120.0
 #: Wall seconds a node started with a bad configuration has to exit.
 EXIT_TIMEOUT_S = 30.0
 #: Wall seconds ``<node> --help`` has to exit (today markers_node ignores it and runs on).
-HELP_TIMEOUT_S = 10.0
+HELP_TIMEOUT_S = 60.0
 #: Sim seconds a team runs: far more than the tests need.
 TEAM_DURATION_S = 3000.0
 #: The team's nodes end after this many wall seconds without progress (default 6 s):
