@@ -293,3 +293,28 @@ def test_the_leader_takes_its_sim_time_from_the_ticks_it_accepts(context: Any,
     finally:
         node.close()
         node.destroy_node()
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_step_inputs_keep_every_step_in_lockstep_and_the_newest_in_realtime(
+        context: Any, tmp_path: Path, mode: str) -> None:
+    # realtime: a node that falls behind takes the newest input, not a backlog that grows
+    # in its executor's queue (in front of its parameter services)
+    depth = 100 if mode == 'lockstep' else 10
+    for kind, topics in (('follower', {'/robot_2/pose', '/robot_1/leader_estimate',
+                                       '/robot_1/leader_estimate_age'}),
+                         ('plant', {'/robot_1/wheel_effort', '/robot_3/wheel_effort'}),
+                         ('leader', {'/clock'})):
+        params = {'robot_id': 2} if kind == 'follower' else {}
+        node = make(context, kind, tmp_path, mode=mode, **params)
+        try:
+            if kind == 'leader':
+                node._start()          # its reliable /clock reader, made once matched
+            depths = {(sub.topic_name, sub.qos_profile.depth) for sub in node.subscriptions
+                      if sub.topic_name in topics and sub.qos_profile.reliability.name
+                      == 'RELIABLE'}
+            assert {topic for topic, _ in depths} == topics, (kind, depths)
+            assert {d for _, d in depths} == {depth}, (kind, depths)
+        finally:
+            node.close()
+            node.destroy_node()

@@ -64,7 +64,12 @@ from formation_control.ros.names import (
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import estimate_input_qos, estimate_qos
+from formation_control.ros.qos import (
+    estimate_input_qos,
+    estimate_qos,
+    input_qos,
+    step_input_depth,
+)
 
 #: How often the lockstep timeouts are checked [s] (wall).
 CHECK_PERIOD_S = 0.1
@@ -150,7 +155,8 @@ class FollowerNode(FormationNode):
         self._state_encoder = codec.OdometryEncoder(robot_frame(rid))
         self._twist_encoder = codec.TwistEncoder(body_frame(rid))
         self._vector_encoder = codec.Vector3Encoder()
-        qos = estimate_input_qos(reliability)
+        depth = step_input_depth(self.mode)
+        qos = estimate_input_qos(reliability, depth)
         own = partial(self.robot_topic, rid)
         self._effort_pub = self.stream_publisher(JointState, own('wheel_effort'))
         self._estimate_pub = self.stream_publisher(Odometry, own('leader_estimate'),
@@ -162,7 +168,7 @@ class FollowerNode(FormationNode):
         self.pose_topic = robot_topic(rid, 'pose')
         self.health = health.Health(self, robot_frame(rid), self._status)
         self.health.watch(self.pose_topic)
-        self.stream_subscription(PoseStamped, own('pose'), self.on_pose)
+        self.stream_subscription(PoseStamped, own('pose'), self.on_pose, input_qos(depth))
         fleet, expected = self.fleet, input_publishers([rid, *self.neighbour_ids])
         for topic in [self.pose_topic, *map(estimate_topic, self.neighbour_ids),
                       *map(estimate_age_topic, self.neighbour_ids),
@@ -173,7 +179,8 @@ class FollowerNode(FormationNode):
                          (self._estimate_pub, readers), (self._age_pub, readers)]
         if self.linked:
             self.health.watch(LEADER_TOPIC)
-            self.stream_subscription(Odometry, self.topic(LEADER_TOPIC), self.on_leader)
+            self.stream_subscription(Odometry, self.topic(LEADER_TOPIC), self.on_leader,
+                                     input_qos(depth))
         for j in self.neighbour_ids:
             self.health.watch(estimate_topic(j))
             self.stream_subscription(Odometry, self.topic(estimate_topic(j)),

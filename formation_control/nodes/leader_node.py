@@ -48,7 +48,12 @@ from formation_control.ros.names import (
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import STREAM_DEPTH, clock_best_effort_qos
+from formation_control.ros.qos import (
+    STREAM_DEPTH,
+    clock_best_effort_qos,
+    input_qos,
+    step_input_depth,
+)
 
 #: How often the matching (before the first tick) and the stall are checked [s] (wall).
 CHECK_PERIOD_S = 0.02
@@ -98,7 +103,7 @@ class LeaderNode(FormationNode):
         self.default_use_sim_time(True)
         scn = self.declare_scenario()
         # the run's mode, as every node of it gets (the leader acts the same in both)
-        self.declare(parameters.MODE)
+        self.mode = self.declare(parameters.MODE)
         self.params = scn.leader
         self.period = scn.scenario.control_period
         self.period_ns = period_ns(self.period)
@@ -131,7 +136,8 @@ class LeaderNode(FormationNode):
     def _start(self) -> None:
         """Subscribe /clock reliably: every linked follower's state reader is matched."""
         self.ready = True
-        self.stream_subscription(ClockMsg, self.topic(CLOCK_TOPIC), self._on_clock)
+        self.stream_subscription(ClockMsg, self.topic(CLOCK_TOPIC), self._on_clock,
+                                 input_qos(step_input_depth(self.mode)))
         self.get_logger().info('matched every linked follower; subscribed to /clock (reliable)')
 
     def silent_at(self, t: float) -> bool:

@@ -70,7 +70,7 @@ from formation_control.ros.names import (
 )
 from formation_control.ros.node import FormationNode
 from formation_control.ros.parameters import ParamSpec
-from formation_control.ros.qos import clock_qos, scenario_qos
+from formation_control.ros.qos import clock_qos, input_qos, scenario_qos, step_input_depth
 
 #: How often the graph (before step 0) and the follower timeouts are checked [s].
 CHECK_PERIOD_S = 0.02
@@ -167,7 +167,8 @@ class PlantNode(FormationNode):
         for index, topic in enumerate(self._effort_topics):
             self.health.watch(topic)
             self.stream_subscription(JointState, self.topic(topic),
-                                     lambda data, index=index: self._on_effort(index, data))
+                                     lambda data, index=index: self._on_effort(index, data),
+                                     input_qos(step_input_depth(self.mode)))
         # latched: a recorder or a late `ros2 topic echo` still gets the scenario
         self._scenario_pub.publish(String(data=scenario_to_yaml(scn.to_dict())))
         self._check_timer = self.steady_timer(CHECK_PERIOD_S, self._check)

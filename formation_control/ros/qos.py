@@ -1,7 +1,8 @@
 """Every QoS profile of the package, and the rules that derive one from what is offered.
 
 - :func:`stream_qos`: the publishers of the per-step topics (poses, efforts, estimates, ...);
-- :func:`input_qos`: every node's input subscriptions (volatile: any publisher matches);
+- :func:`input_qos`: every node's input subscriptions (volatile: any publisher matches),
+  keep last :func:`step_input_depth` (every step in lockstep, the newest in realtime);
 - :func:`clock_qos`: the plant's /clock publisher; :func:`clock_best_effort_qos`: a /clock
   reader as rclpy's TimeSource (best effort, depth 1);
 - :func:`estimate_qos`: the leader estimates (``stream_qos``, or best effort);
@@ -44,6 +45,13 @@ from formation_control.ros.names import NS_PER_S
 
 #: History depth of the per-step topics: enough for a reader a hundred steps behind.
 STREAM_DEPTH = 100
+#: Keep-last depth of a realtime node's step inputs: the newest 0.1 s at 100 Hz. A node that
+#: falls behind then works through at most this many old samples per input, not a second
+#: of them: with 100, an overloaded follower's executor queue grew until `ros2 param get`
+#: took 21-32 s (eight CPU hogs beside a realtime run; 9-10 s with 10 or 1, which is the
+#: CLI's own start-up under that load). 10, not 1: a sample another publisher slips in
+#: (`ros2 topic pub`) is still taken, and counted, by a node that is a few steps behind.
+REALTIME_INPUT_DEPTH = 10
 #: History depth of a recorder's readers: nobody waits for a recorder, so it may lag more.
 RECORDER_DEPTH = 2000
 #: Keep-last depth of a replay publisher unless the bag recorded a deeper one.
@@ -72,6 +80,15 @@ def input_qos(depth: int = STREAM_DEPTH) -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+def step_input_depth(mode: str) -> int:
+    """Return the keep-last depth of a node's step inputs in ``mode``.
+
+    Lockstep: every step (:data:`STREAM_DEPTH`); realtime: the newest
+    (:data:`REALTIME_INPUT_DEPTH`).
+    """
+    return STREAM_DEPTH if mode == 'lockstep' else REALTIME_INPUT_DEPTH
 
 
 def clock_qos() -> QoSProfile:
