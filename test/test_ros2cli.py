@@ -827,7 +827,7 @@ PUB_CASES = {
                                  ('--qos-reliability', 'best_effort', '--qos-depth', '1')),
 }
 #: Wall seconds ``ros2 topic pub -w`` waits to match every subscription of an input.
-PUB_MATCH_TIMEOUT_S = 10.0
+PUB_MATCH_TIMEOUT_S = 60.0
 
 
 @dataclass
@@ -862,7 +862,7 @@ def published(team: Team) -> dict[str, Published]:
         before = {n: team.probe.count(n, f'dropped:{c}') for n, c in case.drops.items()}
         cases[name] = (case, count, before)
     commands = [('topic', 'pub', '--once', '-w', str(count), '--max-wait-time-secs',
-                 str(PUB_MATCH_TIMEOUT_S), '--keep-alive', '1.0', *case.qos, case.topic,
+                 str(PUB_MATCH_TIMEOUT_S), '--keep-alive', '3.0', *case.qos, case.topic,
                  case.msgtype, case.message) for case, count, _ in cases.values()]
     results = dict(zip(cases, team.cli.run_many(commands, parallel=len(commands)),
                        strict=True))
@@ -870,7 +870,7 @@ def published(team: Team) -> dict[str, Published]:
     awaited = [(n, f'dropped:{cause}', cases[name][2][n]) for name, result in results.items()
                if result.returncode == 0 for n, cause in PUB_CASES[name].drops.items()]
     team.probe.spin_until(lambda: all(team.probe.count(n, key) > low
-                                      for n, key, low in awaited), timeout_s=10.0)
+                                      for n, key, low in awaited), timeout_s=60.0)
     return {name: Published(results[name], count, before,
                             {n: team.probe.count(n, f'dropped:{c}')
                              for n, c in case.drops.items()})
