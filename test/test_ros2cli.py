@@ -827,7 +827,7 @@ PUB_CASES = {
                                  ('--qos-reliability', 'best_effort', '--qos-depth', '1')),
 }
 #: Wall seconds ``ros2 topic pub -w`` waits to match every subscription of an input.
-PUB_MATCH_TIMEOUT_S = 60.0
+PUB_MATCH_TIMEOUT_S = 30.0  # within the call's own 60 s bound (start-up, keep-alive)
 
 
 @dataclass
