@@ -861,7 +861,11 @@ def published(team: Team) -> dict[str, Published]:
             pytest.fail(f'nobody subscribes {case.topic}')
         before = {n: team.probe.count(n, f'dropped:{c}') for n, c in case.drops.items()}
         cases[name] = (case, count, before)
-    commands = [('topic', 'pub', '--once', '-w', str(count), '--max-wait-time-secs',
+    # ten times over a second: a realtime node that fell behind keeps only its newest 10
+    # inputs (qos.REALTIME_INPUT_DEPTH), so one sample slipped in may be superseded
+    # before the node takes it; one of ten a tenth of a second apart is taken
+    commands = [('topic', 'pub', '--times', '10', '--rate', '10', '-w', str(count),
+                 '--max-wait-time-secs',
                  str(PUB_MATCH_TIMEOUT_S), '--keep-alive', '3.0', *case.qos, case.topic,
                  case.msgtype, case.message) for case, count, _ in cases.values()]
     results = dict(zip(cases, team.cli.run_many(commands, parallel=len(commands)),
