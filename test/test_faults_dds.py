@@ -308,10 +308,11 @@ def test_follower_killed_mid_lockstep_run(tmp_path: Path, shm_leftovers: set[Pat
     check_killed_run(proc, log, pid, run, killed_at, 0.1)
     # the plant gave up on it; so did its neighbours (and said so)
     assert 'followers no longer waited for: [3]' in log
-    # and the orchestrator says what each follower left out (from their summaries)
+    # and the orchestrator says what each follower left out (from their summaries); under
+    # load a late live neighbour may be left out for a step too, listed before robot 3
     for rid in (1, 2):
         assert re.search(rf'follower_{rid} left out of the consensus \(steps\): '
-                         r'/robot_3/leader_estimate \d+', log), log
+                         r'(?:[^,\n]+, )*/robot_3/leader_estimate \d+', log), log
     for rid in (1, 2):
         err = (tmp_path / 'rec' / 'logs' / f'follower_{rid}.err').read_text()
         assert re.search(r'nothing from 3 for 1\.0 s; going on without', err), err
