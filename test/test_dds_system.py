@@ -235,6 +235,8 @@ def _graph(domain_id: int, topics: list[str], expected_endpoints: int, timeout_s
     import rclpy
     from rclpy.context import Context
 
+    from formation_control.ros import plant_graph
+
     def names(infos: list) -> set[str]:
         return {f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos}
 
@@ -248,8 +250,7 @@ def _graph(domain_id: int, topics: list[str], expected_endpoints: int, timeout_s
                          names(node.get_subscriptions_info_by_topic(t))) for t in topics}
             seen = sum(len(p) + len(s) for p, s in graph.values())
             # an endpoint is discovered before the node it belongs to is known
-            unknown = any('_NODE_NAME_UNKNOWN_' in name for p, s in graph.values()
-                          for name in p | s)
+            unknown = any(plant_graph.has_nameless(p | s) for p, s in graph.values())
             if (seen >= expected_endpoints and not unknown) or time.monotonic() > deadline:
                 return graph
             time.sleep(0.05)

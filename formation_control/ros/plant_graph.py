@@ -33,6 +33,11 @@ NAMELESS_NOTE = (' (an endpoint on it has no node name yet: DDS discovered it bu
                  "its participant's ros_discovery_info)")
 
 
+def has_nameless(nodes: set[str]) -> bool:
+    """Whether any of these fully qualified node names is the graph's unknown name."""
+    return any(name.endswith('/' + UNKNOWN_NODE_NAME) for name in nodes)
+
+
 def expected_endpoints(self: Any) -> list[tuple[str, str, str]]:
     """Return the endpoints the run needs: (``'publisher'``/``'subscription'``, topic, node).
 
@@ -78,7 +83,6 @@ def run_nodes(self: Any) -> list[str]:
 def missing_endpoints(self: Any) -> list[str]:
     """Describe the expected endpoints not (yet) in the ROS graph."""
     seen: dict[tuple[str, str], set[str]] = {}
-    nameless: set[tuple[str, str]] = set()
     missing = []
     for kind, topic, node in self.expected_endpoints():
         topic = self.resolved(topic)
@@ -87,11 +91,9 @@ def missing_endpoints(self: Any) -> list[str]:
             infos = (self.get_subscriptions_info_by_topic(topic) if kind == 'subscription'
                      else self.get_publishers_info_by_topic(topic))
             seen[key] = {fqn(info.node_name, info.node_namespace) for info in infos}
-            if any(info.node_name == UNKNOWN_NODE_NAME for info in infos):
-                nameless.add(key)
         if node not in seen[key]:
             missing.append(f'{kind} of node {node!r} on {topic}'
-                           + (NAMELESS_NOTE if key in nameless else ''))
+                           + (NAMELESS_NOTE if has_nameless(seen[key]) else ''))
     # the leader's reliable /clock reader (not its best-effort ones) says it has matched
     leader = f'{self.fleet}/{LEADER_NODE}'
     if not missing and self.wait_for_leader_match and self.readers_present(
