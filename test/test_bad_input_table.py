@@ -340,7 +340,7 @@ def _cases() -> list[Case]:
           _args('replay', '{tmp}', '--rate', '1e-9'), 2, '--rate: must be in [0.001, 1000.0]'),
         c('replay-min-subscribers', 'option', 'replay --min-subscribers 5000',
           _args('replay', '{tmp}', '--min-subscribers', '5000'), 2,
-          '--min-subscribers: must be <= 1000'),
+          '--min-subscribers: must be in 1..1000, got 5000'),
         c('run-secure', 'option', 'run --secure on a directory with no enclaves/',
           _args('run', '--secure', '{tmp}'), 2, 'no enclaves/ directory'),
         c('out-file', 'option', 'simulate --out under a file',

@@ -378,7 +378,7 @@ def test_replay_waits_for_as_many_subscriptions_as_it_is_told(capsys: pytest.Cap
         assert player.unmatched(['/leader/state'], at_least) == (
             ['/leader/state'] if waiting else []), (matched, shown, at_least)
     assert cli.main(['replay', 'bag', '--min-subscribers', '0']) == 2
-    assert '--min-subscribers' in capsys.readouterr().err
+    assert '--min-subscribers: must be in 1..1000, got 0\n' in capsys.readouterr().err
 
 
 class _Terminal(io.StringIO):

@@ -244,8 +244,7 @@ def replay(args: argparse.Namespace) -> int:
     config.number(config.positive(args.rate, '--rate'), '--rate', 1e-3, 1e3)
     config.number(config.positive(args.wait_timeout, '--wait-timeout'), '--wait-timeout',
                   hi=limits.MAX_TIMEOUT_S)
-    config.number(config.positive(args.min_subscribers, '--min-subscribers'),
-                  '--min-subscribers', hi=1000)
+    config.integer(args.min_subscribers, '--min-subscribers', minimum=1, maximum=1000)
     if open_bag(args.bag).recovered:      # BagError (one line) if it cannot be read
         raise BagError(str(args.bag), 'its index or metadata.yaml is damaged; replay needs '
                        f'them: run formation-control bag reindex {args.bag}')
