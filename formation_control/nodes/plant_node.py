@@ -53,6 +53,7 @@ from formation_control.ros import (
     parameters,
     plant_graph,
     runtime,
+    shm_ports,
 )
 from formation_control.ros.names import (
     CLOCK_TOPIC,
@@ -210,7 +211,7 @@ class PlantNode(FormationNode):
             elif now - self._started_wait > self.graph_timeout:
                 self.get_logger().error(
                     f'the ROS graph is incomplete after {self.graph_timeout} s; missing: '
-                    + '; '.join(missing))
+                    + '; '.join(missing) + shm_ports.lost_ports_note())
                 self.exit_code = EXIT_GRAPH_TIMEOUT
             return
         if self.mode == 'lockstep' and self.exit_code is None:
