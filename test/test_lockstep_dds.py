@@ -52,7 +52,10 @@ from formation_control import bag
 from formation_control.core import engine
 from formation_control.core.angles import wrap
 from formation_control.core.params import load_scenario
+from formation_control.nodes.plant_node import FOLLOWER_TIMEOUT
 from formation_control.ros.names import EXIT_DOMAIN_BUSY, EXIT_STALLED
+from formation_control.ros.runtime import WIND_DOWN_TIMEOUT_S
+from formation_control.tools.run.supervisor import WATCH_PERIOD_S
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
@@ -140,6 +143,13 @@ def kill_followers(tmp: Path, leftovers: set[Path], config: Path, ids: list[int]
     return proc, log, exit_s, record / 'bag'
 
 
+#: What the code bounds from the kill to the orchestrator's exit: the plant's follower_timeout,
+#: its wind-down, then the others' (each node's at most WIND_DOWN_TIMEOUT_S; the others are
+#: stopped once the plant has exited, seen within WATCH_PERIOD_S), and 5 s for the processes'
+#: exits and the orchestrator's report under load. Measured quiet: 6-11 s (README).
+EXIT_BOUND_S = (FOLLOWER_TIMEOUT.default + 2 * WIND_DOWN_TIMEOUT_S + WATCH_PERIOD_S + 5.0)
+
+
 def check_stalled(proc: subprocess.Popen, log: str, exit_s: float, bag_path: Path) -> None:
     """Check that the run ended soon with one clear line, non-zero, its bag closed."""
     assert proc.returncode == EXIT_STALLED, log
@@ -149,8 +159,7 @@ def check_stalled(proc: subprocess.Popen, log: str, exit_s: float, bag_path: Pat
     assert 'Traceback' not in log, log
     run = bag.read_run(bag_path)                   # closed: readable
     assert 1.0 <= run.t[-1] < 8.0
-    # the plant's follower_timeout (2 s) plus wind-down
-    assert exit_s < 15.0, exit_s
+    assert exit_s < EXIT_BOUND_S, exit_s
 
 
 def test_every_follower_killed_ends_the_run_with_an_error(
