@@ -323,16 +323,18 @@ def test_an_effort_above_the_torque_limit_is_saturated_and_counted(tmp_path: Pat
 def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -> None:
     """Teleported inputs are refused as implausible; the run equals the engine.
 
-    A stranger's leader state 5 m off and robot 2's estimate 10 m off, stamped 50 steps
-    ahead (so they arrive before the real ones of that step). Without the check they would
-    be used at that step and the real ones dropped as out of order.
+    A stranger's leader state 5 m off and robot 2's estimate 10 m off, stamped 100 steps
+    ahead of the probe's clock, so they arrive before the real ones of that step even when
+    the probe's view of /clock lags by its whole queue (depth 100); 100 steps (1 s) keep
+    them out of reach (1.2 m for the leader, 5.8 m for an estimate). Without the check they
+    would be used at that step and the real ones dropped as out of order.
     """
     from nav_msgs.msg import Odometry
     from rclpy.qos import QoSProfile
 
     from formation_control.core.leader import leader_state
 
-    ahead, period = 50, SCN.scenario.control_period
+    ahead, period = 100, SCN.scenario.control_period
 
     def teleported(k: int, shift: float) -> Odometry:
         x, y, theta, v, w = leader_state(SCN.leader, k * period)
@@ -357,7 +359,7 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
                      and estimate.get_subscription_count() >= 2 and p.clock_s >= 0.5,
                      'sim time 0.5 s, the followers matched', proc)
         sent: set[int] = set()
-        while len(sent) < 20 and p.clock_s < 3.0:
+        while len(sent) < 20 and p.clock_s < 2.9:        # stamps within the run's 400 steps
             k = round(p.clock_s / period) + ahead
             if k not in sent:
                 sent.add(k)
