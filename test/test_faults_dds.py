@@ -160,6 +160,7 @@ class Probe:
         self.clock_s = -1.0
         self.statuses: dict[str, Any] = {}           # status name -> newest DiagnosticStatus
         self.history: list[Any] = []
+        self.stamped: list[tuple[float, Any]] = []   # (header stamp [s], status), as received
         latched = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
@@ -185,9 +186,11 @@ class Probe:
         self.clock_s = max(self.clock_s, msg.clock.sec + msg.clock.nanosec * 1e-9)
 
     def _on_diagnostics(self, msg: Any) -> None:
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         for status in msg.status:
             self.statuses[status.name] = status
             self.history.append(status)
+            self.stamped.append((stamp, status))
 
     def status(self, node: str) -> Any:
         """Newest status of node ``node`` (fully qualified name), None if none yet."""
@@ -351,6 +354,13 @@ def test_leader_silence_then_reconvergence(tmp_path: Path) -> None:
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
     assert proc.returncode == 0, log
+    # the leader's status changes at the step its silence starts and ends (its clock is the
+    # step's), not at its next 1 Hz tick, which a fast lockstep run can pass in between
+    leader = [(t, s.level) for t, s in p.stamped if s.name.endswith(': /leader')]
+    first_warn = next(i for i, (_, level) in enumerate(leader) if level == b'\x01')
+    first_ok_after = next(i for i in range(first_warn, len(leader)) if leader[i][1] == b'\x00')
+    assert leader[first_warn][0] == pytest.approx(2.0, abs=1e-9), leader
+    assert leader[first_ok_after][0] == pytest.approx(4.0, abs=1e-9), leader
     run = bag.read_run(record / 'bag')
     # nothing from the leader while it was silent, and the followers went on without it
     silent = (run.t >= 2.0) & (run.t < 4.0 - 1e-9)

@@ -19,7 +19,8 @@ nothing, as a leader whose radio went down would; the linked followers then driv
 prediction of the leader and report it. A negative end is open: ``silent_from`` < 0 is
 silent from the start, ``silent_until`` < 0 for ever; both negative (the default): never.
 Each end may be set alone while running (``ros2 param set /leader silent_from 5.0``).
-Health on /diagnostics (1 Hz wall): WARN while silent.
+Health on /diagnostics (1 Hz wall, and at once when a silence starts or ends): WARN
+while silent.
 """
 
 from __future__ import annotations
@@ -114,6 +115,7 @@ class LeaderNode(FormationNode):
         self.last_step = -1
         self.published = 0
         self.withheld = 0
+        self._silent_now = False            # whether the last step was withheld
         self._encoder = codec.OdometryEncoder(LEADER_CHILD_FRAME)
         self._pub = self.stream_publisher(Odometry, self.topic(LEADER_TOPIC))
         self.health = health.Health(self, 'leader', self._status)
@@ -160,7 +162,11 @@ class LeaderNode(FormationNode):
         self.last_step = k
         self.advance_clock(k * self.period_ns)
         self.progressed()
-        if self.silent_at(k * self.period):
+        silent = self.silent_at(k * self.period)
+        if silent != self._silent_now:
+            self._silent_now = silent
+            self.health.publish()   # /diagnostics says so at once, not at the next 1 Hz tick
+        if silent:
             self.withheld += 1
             return
         state = leader_state(self.params, k * self.period)
