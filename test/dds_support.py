@@ -42,13 +42,14 @@ _counter = itertools.count()
 _domain_locks: list[int] = []        # open lock files: held until this process exits
 
 
-def next_domain_id() -> int:
-    """Return a ROS_DOMAIN_ID that no other call here or concurrent session has.
+def next_domain_id(domain_range: tuple[int, int] = DOMAIN_RANGE) -> int:
+    """Return a ROS_DOMAIN_ID in ``domain_range`` that no other call or concurrent session has.
 
     The pid and a counter choose where to start looking; the first id whose lock file
-    (``formation_control_dds_domain_<id>.lock`` in the temp dir) can be locked is taken.
+    (``formation_control_dds_domain_<id>.lock`` in the temp dir) can be locked is taken and
+    held until this process exits.
     """
-    low, high = DOMAIN_RANGE
+    low, high = domain_range
     count = high - low + 1
     start = os.getpid() * 7 + next(_counter) * 29
     for offset in range(count):

@@ -10,19 +10,17 @@ from __future__ import annotations
 
 import ast
 import copy
-import fcntl
-import itertools
 import os
 import re
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import dds_support
 import numpy as np
 import pytest
 import yaml
@@ -49,29 +47,13 @@ EXACT_TIMEOUTS = ('--neighbour-timeout', '30', '--follower-timeout', '60', '--st
 #: The DDS run equals the engine to round-off (observed ~1e-13).
 TOLERANCE = 1e-9
 
-_domain_counter = itertools.count()
-_domain_locks: list[int] = []        # open lock files: held until this process exits
+#: The domain ids of this module's runs (the helpers in dds_support hand out 102..232).
+SYSTEM_DOMAINS = (1, 101)
 
 
 def next_domain_id() -> int:
-    """Return a domain id in 1..101 that no other call here or concurrent run has.
-
-    Each id is claimed with an exclusive lock file, held until this process exits, so two
-    test sessions on this machine at the same time never share a domain.
-    """
-    start = os.getpid() * 13 + next(_domain_counter) * 37
-    for offset in range(101):
-        domain_id = 1 + (start + offset) % 101
-        path = Path(tempfile.gettempdir()) / f'formation_control_dds_domain_{domain_id}.lock'
-        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            continue
-        _domain_locks.append(fd)
-        return domain_id
-    raise RuntimeError('no free ROS domain id in 1..101')
+    """Return a domain id in SYSTEM_DOMAINS that no other call or concurrent run has."""
+    return dds_support.next_domain_id(SYSTEM_DOMAINS)
 
 
 def ros_env(tmp: Path, domain_id: int | None = None) -> dict[str, str]:
