@@ -109,9 +109,17 @@ def _every_node_reports(tmp_path: Path, shm_leftovers: set[Path]) -> None:
             status = p.status(node)
             return status.level == WARN and 'neighbour(s) [3] silent' in status.message
 
-        p.spin_until(lambda: warned('/robot_1/follower') and warned('/robot_2/follower'),
-                     'followers 1 and 2 report neighbour 3 silent', proc)
-        p.spin_until(lambda: p.status('/plant').level == WARN, 'the plant warns', proc)
+        def plant_waits_for_all_but_3() -> bool:
+            status = p.status('/plant')
+            return status.level == WARN and values_of(status)['not_waited_for'] == '[3]'
+
+        # under load the plant (follower_timeout 2 s) may also give up for a moment on a
+        # follower still waiting out neighbour 3 (neighbour_timeout 1 s); it waits for it
+        # again when its effort comes, so the end state is awaited, not the first warning
+        p.spin_until(lambda: warned('/robot_1/follower') and warned('/robot_2/follower')
+                     and plant_waits_for_all_but_3(),
+                     'followers 1 and 2 report neighbour 3 silent, the plant waits for all '
+                     'but 3', proc)
         plant = p.status('/plant')
         assert 'no longer waiting for follower(s) [3]' in plant.message
         assert values_of(plant)['not_waited_for'] == '[3]'
