@@ -35,7 +35,7 @@ from test_faults_dds import (
 
 from formation_control.core.follower import Follower
 from formation_control.ros import codec
-from formation_control.ros.names import period_ns
+from formation_control.ros.names import CONFIG_ERROR_LINGER_ENV, period_ns
 
 pytestmark = pytest.mark.dds
 
@@ -132,17 +132,19 @@ def _every_node_reports(tmp_path: Path, shm_leftovers: set[Path]) -> None:
 
 def test_a_refused_configuration_is_an_error_on_diagnostics(tmp_path: Path) -> None:
     domain_id = next_domain_id()
+    # the node waits up to this long for this probe's reader, then until it has the status:
+    # 3 s by default, which the discovery under two test suites at once once exceeded
+    env = {**ros_env(tmp_path, domain_id), CONFIG_ERROR_LINGER_ENV: '30'}
     with probe(domain_id) as p:
         node = subprocess.Popen(
             [sys.executable, '-m', 'formation_control.nodes.follower_node', '--ros-args',
              '-r', '__ns:=/robot_2', '-p', f'scenario:={PAPER}', '-p', 'gains.dynamic.k4:=-2.0'],
-            env=ros_env(tmp_path, domain_id), stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE, text=True)
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             status = p.spin_until(lambda: p.status('/robot_2/follower'), 'an ERROR status',
-                                  timeout_s=30)
+                                  timeout_s=45)
         finally:
-            _, err = node.communicate(timeout=30)
+            _, err = node.communicate(timeout=45)
     assert node.returncode == 2, err
     assert status.level == ERROR
     assert 'gains.dynamic.k4: must be positive' in status.message

@@ -26,6 +26,8 @@ and while an input topic has a publisher that is not the one the run expects (``
 
 from __future__ import annotations
 
+import math
+import os
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -39,7 +41,7 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 
 from formation_control.core.inputs import DROP_CAUSES
-from formation_control.ros.names import DIAGNOSTICS_TOPIC, NS_PER_S
+from formation_control.ros.names import CONFIG_ERROR_LINGER_ENV, DIAGNOSTICS_TOPIC, NS_PER_S
 from formation_control.ros.qos import diagnostics_qos
 
 #: Wall seconds between two diagnostics messages of a node.
@@ -48,6 +50,8 @@ PERIOD_S = 1.0
 DROP_LOG_THROTTLE_S = 5.0
 #: Wall seconds a node that refuses its configuration waits for /diagnostics readers.
 CONFIG_ERROR_LINGER_S = 3.0    # covers the slow tail of discovery (2-3 s) under load
+#: The most that ``$FORMATION_CONTROL_CONFIG_ERROR_LINGER`` may ask for.
+CONFIG_ERROR_LINGER_MAX_S = 300.0
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
@@ -217,14 +221,39 @@ class Health:
         self._last_publish = now
 
 
+def config_error_linger() -> float:
+    """Return how long a refusing node waits for a reader: the environment's, else 3 s.
+
+    ``$FORMATION_CONTROL_CONFIG_ERROR_LINGER`` (wall seconds, 0 to 300) is for a monitor
+    that discovers nodes late (a loaded machine); a value that is not such a number is
+    named in a warning and the default used: the error being reported comes first.
+    """
+    text = os.environ.get(CONFIG_ERROR_LINGER_ENV)
+    if text is None:
+        return CONFIG_ERROR_LINGER_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= CONFIG_ERROR_LINGER_MAX_S:
+        get_logger('formation_control').warning(
+            f'{CONFIG_ERROR_LINGER_ENV}: expected wall seconds in 0..'
+            f'{CONFIG_ERROR_LINGER_MAX_S:g}, got {text[:40]!r}; using {CONFIG_ERROR_LINGER_S} s')
+        return CONFIG_ERROR_LINGER_S
+    return value
+
+
 def publish_config_error(node: Node, hardware_id: str, message: str,
-                         linger_s: float = CONFIG_ERROR_LINGER_S) -> None:
+                         linger_s: float | None = None) -> None:
     """Publish an ERROR status for a refused configuration; wait a moment for readers.
 
-    Waits up to ``linger_s`` wall seconds for a /diagnostics reader to match and acknowledge
-    it (a monitor that is already running gets it; one that joins later gets it from the
-    transient-local history as long as this node lives).
+    Waits up to ``linger_s`` wall seconds (default :func:`config_error_linger`) for a
+    /diagnostics reader to match and acknowledge it (a monitor that is already running gets
+    it; one that joins later gets it from the transient-local history as long as this node
+    lives).
     """
+    if linger_s is None:
+        linger_s = config_error_linger()
     pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, diagnostics_qos())
     msg = DiagnosticArray(status=[make_status(
         ERROR, status_name(node.get_fully_qualified_name()), f'bad configuration: {message}',

@@ -217,6 +217,9 @@ RELIABILITIES = ('reliable', 'best_effort')
 #: Executors of a node process (``--executor``, environment :data:`EXECUTOR_ENV`).
 EXECUTORS = ('events', 'single_threaded')
 EXECUTOR_ENV = 'FORMATION_CONTROL_EXECUTOR'
+#: Environment variable: wall seconds a node that refuses its configuration waits for a
+#: /diagnostics reader (default ``health.CONFIG_ERROR_LINGER_S``).
+CONFIG_ERROR_LINGER_ENV = 'FORMATION_CONTROL_CONFIG_ERROR_LINGER'
 #: Highest ROS_DOMAIN_ID that Fast DDS's port mapping allows.
 MAX_DOMAIN_ID = 232
 
