@@ -284,6 +284,9 @@ def check_killed_run(proc: subprocess.Popen, log: str, pid: int, run: RunArrays,
                      r'started \(\d\d:\d\d:\d\d\): killed by SIGKILL', log), log
     assert re.search(r'follower_3 +pid \d+ +killed by SIGKILL', log), log
     n3 = run.robot_ids.index(3)
+    # realtime on a machine that cannot hold 100 Hz: steps are skipped by design, so what
+    # depends on the pace is not checked (a soak lane saw 83 % of follower 3's steps)
+    lost = None if complete else realtime_pace_lost(log, len(run.t), followers=(1, 2))
     for name in ('leader_estimate', 'effort', 'cmd', 'state_estimate'):
         data = getattr(run, name)[:, n3, 0]
         last = last_finite(data)
@@ -291,15 +294,16 @@ def check_killed_run(proc: subprocess.Popen, log: str, pid: int, run: RunArrays,
         assert killed_at - 0.1 <= run.t[last] <= killed_at + 1.0, (name, run.t[last])
         # ... and is there up to then (realtime: a step may be skipped, best effort lost)
         seen = np.isfinite(data[:last]).mean()
-        assert seen == 1.0 if complete else seen > 0.9, (name, seen)
+        if complete:
+            assert seen == 1.0, (name, seen)
+        elif lost is None:
+            assert seen > 0.9, (name, seen)
     assert np.isfinite(run.truth[-1, n3, 0])      # the plant still moves its robot
     end = last_finite(run.truth[:, 0, 0])
     assert run.t[end] >= 7.9
     errors = slot_errors(run, SCN)[end]
-    if not complete:
-        lost = realtime_pace_lost(log, len(run.t), followers=(1, 2))
-        if lost is not None:
-            pytest.skip(f'{lost} (every other check passed; errors {errors})')
+    if lost is not None:
+        pytest.skip(f'{lost} (every other check passed; errors {errors})')
     pace = [line for line in log.splitlines() if 'real-time factor' in line]
     for rid in (1, 2):
         assert errors[run.robot_ids.index(rid)] < bound_m, (errors, pace)
