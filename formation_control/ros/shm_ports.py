@@ -21,6 +21,7 @@ import os
 import re
 from pathlib import Path
 
+#: Where Fast DDS keeps its shared-memory segments and port files (also the supervisor's).
 SHM_DIR = Path('/dev/shm')
 #: A Fast DDS port file; a mapped file that was removed gets this suffix in /proc/PID/maps.
 _PORT = re.compile(r'^/dev/shm/(fastrtps_port\d+) \(deleted\)$')

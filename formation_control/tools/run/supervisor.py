@@ -24,6 +24,7 @@ from types import FrameType
 from typing import Any, TextIO
 
 from formation_control.ros.names import EXIT_CONFIG
+from formation_control.ros.shm_ports import SHM_DIR
 
 #: Wall seconds a node gets to exit after SIGINT, then after SIGTERM.
 STOP_GRACE_S = 10.0
@@ -34,8 +35,7 @@ STDERR_TAIL_LINES = 25
 WATCH_PERIOD_S = 0.2
 
 _PR_SET_PDEATHSIG = 1
-#: Where Fast DDS keeps its shared-memory segments and port files, and their prefix.
-SHM_DIR = Path('/dev/shm')
+#: The prefix of Fast DDS's files in SHM_DIR.
 SHM_PREFIX = 'fastrtps_'
 
 
