@@ -26,7 +26,6 @@ and while an input topic has a publisher that is not the one the run expects (``
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -40,6 +39,7 @@ from rclpy.impl.rcutils_logger import RcutilsLogger
 from rclpy.logging import get_logger
 from rclpy.node import Node
 
+from formation_control.core.config import ConfigError, number
 from formation_control.core.inputs import DROP_CAUSES
 from formation_control.ros.names import CONFIG_ERROR_LINGER_ENV, DIAGNOSTICS_TOPIC, NS_PER_S
 from formation_control.ros.qos import diagnostics_qos
@@ -232,15 +232,12 @@ def config_error_linger() -> float:
     if text is None:
         return CONFIG_ERROR_LINGER_S
     try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 <= value <= CONFIG_ERROR_LINGER_MAX_S:
+        return number(float(text), CONFIG_ERROR_LINGER_ENV, 0.0, CONFIG_ERROR_LINGER_MAX_S)
+    except (ValueError, ConfigError):
         get_logger('formation_control').warning(
             f'{CONFIG_ERROR_LINGER_ENV}: expected wall seconds in 0..'
             f'{CONFIG_ERROR_LINGER_MAX_S:g}, got {text[:40]!r}; using {CONFIG_ERROR_LINGER_S} s')
         return CONFIG_ERROR_LINGER_S
-    return value
 
 
 def publish_config_error(node: Node, hardware_id: str, message: str,
