@@ -25,6 +25,8 @@ def no_nodes(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> list[int]:
         looked.append(domain_id)
         return []
     monkeypatch.setattr(domain, 'nodes_on', nodes_on)
+    # participants of other runs on this host (another suite) must not steer the pick
+    monkeypatch.setattr(domain, 'local_participant_ids', lambda *a, **k: [])
     return looked
 
 
@@ -66,6 +68,47 @@ def test_a_picked_domain_skips_allocated_and_busy_ones(
     assert domain.try_lock(domain.run_lock(claim.domain_id)) is None
     claim.release()
     os.close(allocated)
+
+
+def test_a_picked_domain_skips_one_where_a_participant_binds_its_ports(
+        monkeypatch: pytest.MonkeyPatch, no_nodes: list[int]) -> None:
+    low, high = domain.PICK_RANGE
+    start = low + os.getpid() % (high - low + 1)
+    monkeypatch.setattr(domain, 'local_participant_ids',
+                        lambda d, *a, **k: [0] if d == start else [])
+    claim = domain.claim(None, {})
+    assert claim.domain_id == low + (start - low + 1) % (high - low + 1)
+    assert start not in no_nodes               # skipped without a look
+    claim.release()
+
+
+def test_participants_are_told_by_both_well_known_ports_of_their_id() -> None:
+    base = domain.PORT_BASE + domain.DOMAIN_GAIN * 3           # domain 3: 8150..8399
+    assert domain.local_participant_ids(3, {base + 10, base + 11}) == [0]
+    assert domain.local_participant_ids(3, {base + 14, base + 15, base + 10}) == [2]
+    last = domain.MAX_PARTICIPANT_ID
+    assert base + 11 + 2 * last <= base + 249 < base + 11 + 2 * (last + 1)
+    assert domain.local_participant_ids(3, {base + 10 + 2 * last, base + 11 + 2 * last}) \
+        == [last]
+    # one port alone, odd pairs, or a pair of the next domain are not a participant of 3
+    assert domain.local_participant_ids(3, {base + 10}) == []
+    assert domain.local_participant_ids(3, {base + 11, base + 12}) == []
+    assert domain.local_participant_ids(3, {base + 260, base + 261}) == []
+
+
+def test_bound_udp_ports_are_read_from_proc(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(('127.0.0.1', 0))
+        assert sock.getsockname()[1] in domain.bound_udp_ports()
+    header = '  sl  local_address rem_address   st\n'
+    (tmp_path / 'udp').write_text(header + '  1: 0100007F:42A2 00000000:0000 07\n'
+                                  '  2: garbage\n')
+    (tmp_path / 'udp6').write_text(header + '  1: 00000000000000000000000000000000:1CF2 '
+                                   '00000000000000000000000000000000:0000 07\n')
+    assert domain.bound_udp_ports(tmp_path) == {0x42A2, 0x1CF2}
+    assert domain.bound_udp_ports(tmp_path / 'absent') == set()
 
 
 def test_ros_security_variables_pass_through_to_every_node(

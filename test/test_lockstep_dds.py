@@ -215,8 +215,10 @@ def test_a_run_refuses_a_domain_where_other_nodes_live(tmp_path: Path) -> None:
         proc.wait(timeout=RUN_TIMEOUT_S)
         refusal = output(proc)
     assert proc.returncode == EXIT_DOMAIN_BUSY, refusal
-    # refused before anything starts, or (a node discovered late: ~3 s when a first
-    # announcement is lost) by the plant before step 0; one line either way
+    # refused before any node starts: the probe (Fast DDS's default timing, announcing
+    # itself every 3 s, so a 1 s look alone misses it about half the time) binds the
+    # domain's ports on this host, and the look lasts until it is discovered
+    assert 'process(es)' not in refusal, refusal
     lines = [line for line in refusal.splitlines() if 'refused: ' in line]
     assert len(lines) == 1, refusal
     assert (f'refused: ROS_DOMAIN_ID={domain_id} is in use: other ROS nodes live on it '

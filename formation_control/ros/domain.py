@@ -16,6 +16,13 @@ domain with somebody else's nodes. Discovery of a node on this host takes ~0.2 s
 ~3 s when a first announcement is lost (measured; Fast DDS's default timing), so the
 plant looks again before step 0 (:func:`foreign_nodes`, its parameter ``allowed_nodes``),
 once the run's own nodes are there.
+
+A participant that answers late is not missed on this host: every DDS participant binds
+the RTPS well-known UDP ports of its domain (:func:`local_participant_ids`, read from
+``/proc/net/udp``), so when such ports are bound the look lasts until as many participants
+as hold them have been discovered, or LOCAL_PARTICIPANT_WAIT_S. Measured: a node with Fast
+DDS's default timing (an announcement every 3 s) was seen by a new participant after
+0.0-2.5 s, so a 1 s look alone missed it in about half the starts.
 """
 
 from __future__ import annotations
@@ -38,6 +45,17 @@ from formation_control.ros.parameters import ParamSpec
 PICK_RANGE = (1, 101)
 #: Wall seconds the graph of a domain is watched for other nodes.
 DISCOVERY_WAIT_S = 1.0
+#: Longest look when DDS participants hold ports of the domain on this host (above the
+#: 3 s announcement period of Fast DDS's defaults, with room for a loaded machine).
+LOCAL_PARTICIPANT_WAIT_S = 6.0
+#: RTPS well-known ports (RTPS 2.5, 9.6.1.1; the defaults of Fast DDS and Cyclone DDS): the
+#: participant with id p on domain d listens for discovery on PB + DG*d + D1 + PG*p and for
+#: user data on PB + DG*d + D3 + PG*p.
+PORT_BASE, DOMAIN_GAIN, PARTICIPANT_GAIN, DISCOVERY_OFFSET, USER_OFFSET = 7400, 250, 2, 10, 11
+#: rmw's node name of an endpoint whose participant has not announced its nodes yet.
+UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
+#: Participant ids whose ports stay inside their domain's 250 ports.
+MAX_PARTICIPANT_ID = (DOMAIN_GAIN - 1 - USER_OFFSET) // PARTICIPANT_GAIN
 #: Environment variables of the run that the graph check must share (discovery).
 DISCOVERY_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATIC_PEERS', 'ROS_LOCALHOST_ONLY',
                  'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS',
@@ -127,6 +145,51 @@ def _environment(env: Mapping[str, str]) -> Iterator[None]:
                 os.environ[key] = value
 
 
+def bound_udp_ports(proc_net: Path = Path('/proc/net')) -> set[int]:
+    """Local UDP ports bound in this network namespace (``/proc/net/udp``, ``udp6``)."""
+    ports: set[int] = set()
+    for name in ('udp', 'udp6'):
+        with contextlib.suppress(OSError):
+            for line in (proc_net / name).read_text().splitlines()[1:]:
+                fields = line.split()
+                with contextlib.suppress(IndexError, ValueError):
+                    ports.add(int(fields[1].rsplit(':', 1)[1], 16))
+    return ports
+
+
+def local_participant_ids(domain_id: int, ports: set[int] | None = None) -> list[int]:
+    """Ids of the DDS participants on ``domain_id`` in this host's network namespace.
+
+    A participant is counted when both its well-known ports (discovery and user data) are
+    bound; that pair of one id is not what an unrelated socket holds by chance.
+    """
+    ports = bound_udp_ports() if ports is None else ports
+    base = PORT_BASE + DOMAIN_GAIN * domain_id
+    return [p for p in range(MAX_PARTICIPANT_ID + 1)
+            if base + DISCOVERY_OFFSET + PARTICIPANT_GAIN * p in ports
+            and base + USER_OFFSET + PARTICIPANT_GAIN * p in ports]
+
+
+def participants_seen(node: Any) -> int:
+    """How many DDS participants besides ``node``'s own have named endpoints on its graph.
+
+    An endpoint's GID begins with its participant's 12-byte GUID prefix; its node's name
+    comes from the same announcement as the graph's node names (until then rmw calls it
+    UNKNOWN_NODE_NAME), so a participant counted here has its nodes' names known.
+    """
+    prefixes: set[bytes] = set()
+    own: set[bytes] = set()
+    for topic, _types in node.get_topic_names_and_types():
+        for info in (*node.get_publishers_info_by_topic(topic),
+                     *node.get_subscriptions_info_by_topic(topic)):
+            prefix = bytes(info.endpoint_gid[:12])
+            if info.node_name == node.get_name() and info.node_namespace == node.get_namespace():
+                own.add(prefix)
+            elif info.node_name != UNKNOWN_NODE_NAME:
+                prefixes.add(prefix)
+    return len(prefixes - own)
+
+
 def nodes_on(domain_id: int, env: Mapping[str, str], wait_s: float = DISCOVERY_WAIT_S,
              allowed: Sequence[str] = (), namespace: str = '') -> list[str]:
     """Fully qualified names of the ROS nodes on ``domain_id`` (but ``allowed``), sorted.
@@ -134,11 +197,16 @@ def nodes_on(domain_id: int, env: Mapping[str, str], wait_s: float = DISCOVERY_W
     ``namespace``: a fleet's; only nodes under it count (other fleets may share a domain).
 
     A node of this process's own (its own context, ``env``'s discovery settings) watches
-    the graph for ``wait_s``; it is not counted.
+    the graph for ``wait_s``; it is not counted. When participants of the domain live on
+    this host (:func:`local_participant_ids`) and none of their nodes counts yet, it
+    watches on until it has discovered as many participants, at most
+    LOCAL_PARTICIPANT_WAIT_S.
     """
     import rclpy
     from rclpy.context import Context
 
+    local = len(local_participant_ids(domain_id))     # before ours binds its own
+    longest = max(wait_s, LOCAL_PARTICIPANT_WAIT_S) if local else wait_s
     with _environment(env):
         context = Context()
         rclpy.init(context=context, domain_id=domain_id)
@@ -149,15 +217,21 @@ def nodes_on(domain_id: int, env: Mapping[str, str], wait_s: float = DISCOVERY_W
                                      enable_rosout=False)
             try:
                 found: set[str] = set()
-                end = time.monotonic() + wait_s
-                while time.monotonic() < end:
+                start = time.monotonic()
+                while True:
+                    elapsed = time.monotonic() - start
+                    # counted before the names are read: a participant counted is named
+                    complete = (elapsed >= wait_s and local
+                                and participants_seen(node) >= local)
                     for name, node_namespace in node.get_node_names_and_namespaces():
                         full = f'{node_namespace.rstrip("/")}/{name}'
                         if (name != me and full not in allowed
                                 and full.startswith(namespace + '/')):
                             found.add(full)
+                    if elapsed >= longest or complete or (elapsed >= wait_s
+                                                          and (found or not local)):
+                        return sorted(found)
                     time.sleep(0.05)       # the graph cache fills from DDS threads
-                return sorted(found)
             finally:
                 node.destroy_node()
         finally:
@@ -186,8 +260,8 @@ def claim(domain_id: int | None, env: Mapping[str, str], allowed: Sequence[str] 
 
     A given id is refused (DomainBusyError, one line) when another run of ours holds it or other
     nodes (not ``allowed``) live on it. Without one, the first id of PICK_RANGE (starting
-    from one derived from the pid) that is not allocated, not in use by a run of ours and
-    has no nodes on its graph is taken and allocated.
+    from one derived from the pid) that is not allocated, not in use by a run of ours, has
+    no DDS participant on this host and no nodes on its graph is taken and allocated.
     """
     if domain_id is not None:
         fd = _claim_run_lock(domain_id, namespace)
@@ -206,6 +280,8 @@ def claim(domain_id: int | None, env: Mapping[str, str], allowed: Sequence[str] 
     start = os.getpid() % count
     for offset in range(count):
         candidate = low + (start + offset) % count
+        if local_participant_ids(candidate):    # somebody's DDS participant lives there
+            continue
         allocated = try_lock(allocation_lock(candidate))
         if allocated is None:
             continue
