@@ -34,6 +34,8 @@ from formation_control.core import engine
 from formation_control.core.leader import leader_state
 from formation_control.core.params import Scenario, load_scenario
 from formation_control.core.recording import RunArrays
+from formation_control.ros.names import SUMMARY_PREFIX
+from formation_control.tools.run.orchestrator import parse_summary
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
@@ -273,6 +275,26 @@ def kill_follower_3_at_2s(tmp: Path, leftovers: set[Path], *options: str
     return proc, log, pid, bag.read_run(record / 'bag'), killed_at
 
 
+#: Follower streams published reliably in every run of these tests.
+RELIABLE_STREAMS = ('effort', 'cmd', 'state_estimate')
+
+
+def proc_log_dir(log: str) -> Path:
+    """Return the run's log directory, from the orchestrator's first line."""
+    found = re.search(r'logs in (.+)$', log, re.MULTILINE)
+    assert found, log
+    return Path(found.group(1))
+
+
+def misses_while_alive(log_dir: Path, rid: int) -> int:
+    """Deadline misses the plant counted for follower ``rid`` up to its newest effort."""
+    summary = parse_summary((log_dir / 'plant.out').read_text(), SUMMARY_PREFIX)
+    assert summary is not None, log_dir
+    newest = summary['last_effort_steps'][str(rid)]
+    after = summary['steps'] - 1 - newest       # ticks after it: every one a miss
+    return summary['deadline_misses'][str(rid)] - after
+
+
 def check_killed_run(proc: subprocess.Popen, log: str, pid: int, run: RunArrays,
                      killed_at: float, bound_m: float, complete: bool = True) -> None:
     """Check a run with follower 3 killed: the report, the bag, the others in formation.
@@ -287,17 +309,31 @@ def check_killed_run(proc: subprocess.Popen, log: str, pid: int, run: RunArrays,
     # realtime on a machine that cannot hold 100 Hz: steps are skipped by design, so what
     # depends on the pace is not checked (a soak lane saw 83 % of follower 3's steps)
     lost = None if complete else realtime_pace_lost(log, len(run.t), followers=(1, 2))
+    # realtime: a follower skips a step only when it is behind, and every step it skips is
+    # a tick at which the plant had no effort of the step before: a deadline miss. The
+    # plant counts misses of follower 3 after the kill too (every tick after its newest
+    # effort), so what it missed while alive is the rest.
+    missed_alive = None if complete else misses_while_alive(proc_log_dir(log), 3)
+    stepped = np.isfinite(run.effort[:, n3, 0])
     for name in ('leader_estimate', 'effort', 'cmd', 'state_estimate'):
         data = getattr(run, name)[:, n3, 0]
         last = last_finite(data)
         # its data stops where it was killed ...
         assert killed_at - 0.1 <= run.t[last] <= killed_at + 1.0, (name, run.t[last])
-        # ... and is there up to then (realtime: a step may be skipped, best effort lost)
-        seen = np.isfinite(data[:last]).mean()
+        # ... and is there up to then
+        absent = int((~np.isfinite(data[:last])).sum())
         if complete:
-            assert seen == 1.0, (name, seen)
-        elif lost is None:
-            assert seen > 0.9, (name, seen)
+            assert absent == 0, (name, absent)
+        elif name in RELIABLE_STREAMS:
+            # (reliable: the recorder gets every message that was sent)
+            assert absent <= missed_alive, (name, absent, missed_alive)
+        else:
+            # best effort (the estimates in this run): DDS may drop any sample, and does:
+            # the recorder lost 14-24 consecutive estimates in 2 of 3 runs on a machine
+            # just booted, with every reliable stream complete; what it has, follower 3
+            # computed at a step it stepped
+            assert np.isfinite(data[:last]).any(), name
+            assert stepped[:last][np.isfinite(data[:last])].all(), name
     assert np.isfinite(run.truth[-1, n3, 0])      # the plant still moves its robot
     end = last_finite(run.truth[:, 0, 0])
     assert run.t[end] >= 7.9

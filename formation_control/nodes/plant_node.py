@@ -364,6 +364,10 @@ class PlantNode(FormationNode):
             'real_time_factor': sim / wall if wall > 0 else None,
             'robot_ids': self.ids,
             'deadline_misses': dict(zip(map(str, self.ids), self.deadline_misses, strict=True)),
+            # the step of each follower's newest accepted effort (-1: none): every tick
+            # after it is a deadline miss, so a follower that died can be told apart
+            'last_effort_steps': dict(zip(map(str, self.ids), map(int, self.effort_step),
+                                          strict=True)),
             'dropped_efforts': dict(zip(map(str, self.ids), self.dropped, strict=True)),
             'saturated_efforts': dict(zip(map(str, self.ids), self.saturated, strict=True)),
             'not_waited_for': [rid for rid, live in zip(self.ids, self.live, strict=True)
