@@ -322,17 +322,21 @@ def check_killed_run(proc: subprocess.Popen, log: str, pid: int, run: RunArrays,
         assert killed_at - 0.1 <= run.t[last] <= killed_at + 1.0, (name, run.t[last])
         # ... and is there up to then
         absent = int((~np.isfinite(data[:last])).sum())
+        assert np.isfinite(data[:last]).any(), name
         if complete:
             assert absent == 0, (name, absent)
-        elif name in RELIABLE_STREAMS:
-            # (reliable: the recorder gets every message that was sent)
+            continue
+        if lost is not None:
+            continue    # the recorder too may have been more than a writer's history behind
+        if name in RELIABLE_STREAMS:
+            # (reliable: the recorder gets every message sent while it is less than the
+            # writer's history, STREAM_DEPTH steps, behind)
             assert absent <= missed_alive, (name, absent, missed_alive)
         else:
             # best effort (the estimates in this run): DDS may drop any sample, and does:
             # the recorder lost 14-24 consecutive estimates in 2 of 3 runs on a machine
             # just booted, with every reliable stream complete; what it has, follower 3
             # computed at a step it stepped
-            assert np.isfinite(data[:last]).any(), name
             assert stepped[:last][np.isfinite(data[:last])].all(), name
     assert np.isfinite(run.truth[-1, n3, 0])      # the plant still moves its robot
     end = last_finite(run.truth[:, 0, 0])
