@@ -362,7 +362,9 @@ def test_follower_killed_mid_lockstep_run(tmp_path: Path, shm_leftovers: set[Pat
                          r'(?:[^,\n]+, )*/robot_3/leader_estimate \d+', log), log
     for rid in (1, 2):
         err = (tmp_path / 'rec' / 'logs' / f'follower_{rid}.err').read_text()
-        assert re.search(r'nothing from 3 for 1\.0 s; going on without', err), err
+        # whichever comes first: its neighbour_timeout, or its lease ending (3 s)
+        assert re.search(r'(nothing from 3 for 1\.0 s|3 left the graph \(no publisher\)); '
+                         'going on without', err), err
 
 
 def test_follower_killed_mid_realtime_run(tmp_path: Path, shm_leftovers: set[Path]) -> None:
