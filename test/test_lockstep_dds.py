@@ -39,6 +39,7 @@ from test_dds_system import (
 from test_faults_dds import (
     PROBE_NODE,
     WAIT_FOR_PROBE,
+    Probe,
     pid_of,
     probe,
     run_orchestrator,
@@ -229,38 +230,52 @@ def test_a_run_refuses_a_domain_where_other_nodes_live(tmp_path: Path) -> None:
 # -- foreign inputs (issue 9.4) -------------------------------------------------------------
 
 
-def test_foreign_publishers_are_errors_and_a_clock_jump_changes_nothing(tmp_path: Path
-                                                                        ) -> None:
+def watch_the_stranger(p: Probe, proc: subprocess.Popen) -> None:
+    """Publish as a stranger on the run's topics; wait until the nodes have reported it."""
     from nav_msgs.msg import Odometry
     from rclpy.qos import QoSProfile
     from rosgraph_msgs.msg import Clock
 
+    # a stranger (the probe's node) publishes a leader estimate of robot 2, and /clock
+    p.node.create_publisher(Odometry, '/robot_2/leader_estimate', QoSProfile(depth=1))
+    jumper = p.node.create_publisher(Clock, '/clock', QoSProfile(depth=1))
+    p.spin_until(lambda: jumper.get_subscription_count() >= 2, 'the leader matches', proc)
+    jumper.publish(Clock(clock=Time(sec=1000)))     # 1000 s ahead
+
+    def reported(node: str, text: str) -> bool:
+        status = p.status(node)
+        return status is not None and status.level == b'\x02' and text in status.message
+    p.spin_until(lambda: reported('/robot_1/follower', 'foreign publisher(s): '
+                                  f'/robot_2/leader_estimate by {PROBE_NODE}'),
+                 'follower 1 reports the stranger', proc)
+    p.spin_until(lambda: reported('/leader', f'/clock by {PROBE_NODE}'),
+                 'the leader reports the stranger', proc)
+    p.spin_until(lambda: int(values_of(p.status('/leader'))['dropped:future_stamp']) >= 1,
+                 'the leader dropped the jump', proc)
+    p.spin_until(lambda: p.status('/robot_3/follower') is not None and values_of(
+        p.status('/robot_3/follower')).get(
+        'foreign_publishers:/robot_2/leader_estimate') == f'[{PROBE_NODE}]',
+                 'follower 3 lists the stranger', proc)
+
+
+def test_foreign_publishers_are_errors_and_a_clock_jump_changes_nothing(tmp_path: Path
+                                                                        ) -> None:
     domain_id = next_domain_id()
     record = tmp_path / 'rec'
+    # the plant is held (SIGSTOP) while the test watches the nodes' 1 Hz diagnostics: a run
+    # of 4 s took 0.96 s wall on a quiet machine, over before the reports came; nobody
+    # gives up on anybody meanwhile (a hold in mid-step leaves some followers a step ahead)
+    held = ('--neighbour-timeout', '120', '--follower-timeout', '120', '--stall-timeout', '120')
     with probe(domain_id) as p, run_orchestrator(
             tmp_path, PAPER, '--duration', '4', '--record', str(record), '--no-figures',
-            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+            *held, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+        plant = pid_of(record / 'logs', 'plant', proc)
         p.spin_until(lambda: p.clock_s >= 0.5, 'sim time 0.5 s', proc)
-        # a stranger (the probe's node) publishes a leader estimate of robot 2, and /clock
-        p.node.create_publisher(Odometry, '/robot_2/leader_estimate', QoSProfile(depth=1))
-        jumper = p.node.create_publisher(Clock, '/clock', QoSProfile(depth=1))
-        p.spin_until(lambda: jumper.get_subscription_count() >= 2, 'the leader matches', proc)
-        jumper.publish(Clock(clock=Time(sec=1000)))     # 1000 s ahead
-
-        def reported(node: str, text: str) -> bool:
-            status = p.status(node)
-            return status is not None and status.level == b'\x02' and text in status.message
-        p.spin_until(lambda: reported('/robot_1/follower', 'foreign publisher(s): '
-                                      f'/robot_2/leader_estimate by {PROBE_NODE}'),
-                     'follower 1 reports the stranger', proc)
-        p.spin_until(lambda: reported('/leader', f'/clock by {PROBE_NODE}'),
-                     'the leader reports the stranger', proc)
-        p.spin_until(lambda: int(values_of(p.status('/leader'))['dropped:future_stamp']) >= 1,
-                     'the leader dropped the jump', proc)
-        p.spin_until(lambda: p.status('/robot_3/follower') is not None and values_of(
-            p.status('/robot_3/follower')).get(
-            'foreign_publishers:/robot_2/leader_estimate') == f'[{PROBE_NODE}]',
-                     'follower 3 lists the stranger', proc)
+        os.kill(plant, signal.SIGSTOP)
+        try:
+            watch_the_stranger(p, proc)
+        finally:
+            os.kill(plant, signal.SIGCONT)
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
     assert proc.returncode == 0, log
