@@ -65,6 +65,9 @@ SCN = load_scenario(PAPER)
 STOP_S = 0.4
 #: Timeouts of the stopped run [s]: generous, so that only a fault could make them fire.
 TIMEOUTS = ('--neighbour-timeout', '3', '--follower-timeout', '4')
+#: Timeouts of a run whose plant a test holds (SIGSTOP) while it watches: nobody gives up on
+#: anybody (a hold in mid-step leaves some followers a step ahead of the others).
+HELD = ('--neighbour-timeout', '120', '--follower-timeout', '120', '--stall-timeout', '120')
 
 
 def test_lockstep_equals_the_engine_while_a_follower_is_stopped_again_and_again(
@@ -189,13 +192,19 @@ def test_a_second_run_on_the_same_domain_refuses_and_the_first_is_unchanged(
     domain_id = next_domain_id()
     record = tmp_path / 'first'
     with run_orchestrator(tmp_path, PAPER, '--duration', '4', '--record', str(record),
-                          '--no-figures', domain_id=domain_id, name='first') as first:
-        # processes.json is written once the first run holds the domain
-        pid_of(record / 'logs', 'plant', first)
-        with run_orchestrator(tmp_path, PAPER, '--duration', '4', domain_id=domain_id,
-                              name='second') as second:
-            second.wait(timeout=RUN_TIMEOUT_S)
-            refusal = output(second)
+                          '--no-figures', *HELD, domain_id=domain_id, name='first') as first:
+        # processes.json is written once the first run holds the domain; its plant is held
+        # (SIGSTOP) until the second has ended, so that it cannot have ended first (a 4 s
+        # run takes ~1 s wall on a quiet machine)
+        plant = pid_of(record / 'logs', 'plant', first)
+        os.kill(plant, signal.SIGSTOP)
+        try:
+            with run_orchestrator(tmp_path, PAPER, '--duration', '4', domain_id=domain_id,
+                                  name='second') as second:
+                second.wait(timeout=RUN_TIMEOUT_S)
+                refusal = output(second)
+        finally:
+            os.kill(plant, signal.SIGCONT)
         first.wait(timeout=RUN_TIMEOUT_S)
         log = output(first)
     assert second.returncode == EXIT_DOMAIN_BUSY, refusal
@@ -263,12 +272,10 @@ def test_foreign_publishers_are_errors_and_a_clock_jump_changes_nothing(tmp_path
     domain_id = next_domain_id()
     record = tmp_path / 'rec'
     # the plant is held (SIGSTOP) while the test watches the nodes' 1 Hz diagnostics: a run
-    # of 4 s took 0.96 s wall on a quiet machine, over before the reports came; nobody
-    # gives up on anybody meanwhile (a hold in mid-step leaves some followers a step ahead)
-    held = ('--neighbour-timeout', '120', '--follower-timeout', '120', '--stall-timeout', '120')
+    # of 4 s took 0.96 s wall on a quiet machine, over before the reports came
     with probe(domain_id) as p, run_orchestrator(
             tmp_path, PAPER, '--duration', '4', '--record', str(record), '--no-figures',
-            *held, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+            *HELD, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
         plant = pid_of(record / 'logs', 'plant', proc)
         p.spin_until(lambda: p.clock_s >= 0.5, 'sim time 0.5 s', proc)
         os.kill(plant, signal.SIGSTOP)
@@ -366,9 +373,13 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
 
     domain_id = next_domain_id()
     record = tmp_path / 'rec'
+    # 8 s: the teleports are stamped up to 3.9 s; then the plant is held (SIGSTOP, long
+    # timeouts) while the test waits for the 1 Hz diagnostics (a 4 s run took 1.0 s wall on
+    # a quiet machine and ended before the report came)
     with probe(domain_id) as p, run_orchestrator(
-            tmp_path, PAPER, '--duration', '4', '--record', str(record), '--no-figures',
-            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+            tmp_path, PAPER, '--duration', '8', '--record', str(record), '--no-figures',
+            *HELD, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+        plant = pid_of(record / 'logs', 'plant', proc)
         leader = p.node.create_publisher(Odometry, '/leader/state', QoSProfile(depth=10))
         estimate = p.node.create_publisher(Odometry, '/robot_2/leader_estimate',
                                            QoSProfile(depth=10))
@@ -383,17 +394,24 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
                 leader.publish(teleported(k, 5.0))
                 estimate.publish(teleported(k, 10.0))
             p.executor.spin_once(timeout_sec=0.05)
+        # every teleport's step is past (the probe's /clock lags, if at all)
+        p.spin_until(lambda: p.clock_s >= (max(sent) + 1) * period, 'the teleports\' steps',
+                     proc)
+        os.kill(plant, signal.SIGSTOP)
 
         def refused(node: str) -> int:
             status = p.status(node)
             return -1 if status is None else int(values_of(status)['dropped:implausible'])
-        p.spin_until(lambda: refused('/robot_1/follower') >= 2 * len(sent)
-                     and refused('/robot_3/follower') >= len(sent),
-                     'followers 1 and 3 refused every teleport', proc)
+        try:
+            p.spin_until(lambda: refused('/robot_1/follower') >= 2 * len(sent)
+                         and refused('/robot_3/follower') >= len(sent),
+                         'followers 1 and 3 refused every teleport', proc)
+        finally:
+            os.kill(plant, signal.SIGCONT)
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
     assert proc.returncode == 0, log
     assert len(sent) >= 5, sent
     run = bag.read_run(record / 'bag')
-    ref = engine.run(SCN, duration=4.0)
+    ref = engine.run(SCN, duration=8.0)
     assert truth_difference(run, ref) < TOLERANCE
