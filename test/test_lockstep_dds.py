@@ -150,7 +150,7 @@ def kill_followers(tmp: Path, leftovers: set[Path], config: Path, ids: list[int]
 #: What the code bounds from the kill to the orchestrator's exit: the plant's follower_timeout,
 #: its wind-down, then the others' (each node's at most WIND_DOWN_TIMEOUT_S; the others are
 #: stopped once the plant has exited, seen within WATCH_PERIOD_S), and 5 s for the processes'
-#: exits and the orchestrator's report under load. Measured quiet: 6-11 s (README).
+#: exits and the orchestrator's report under load. Measured quiet: 4.0-4.2 s (README).
 EXIT_BOUND_S = (FOLLOWER_TIMEOUT.default + 2 * WIND_DOWN_TIMEOUT_S + WATCH_PERIOD_S + 5.0)
 
 
