@@ -21,6 +21,8 @@ import os
 import signal
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +72,16 @@ TIMEOUTS = ('--neighbour-timeout', '3', '--follower-timeout', '4')
 HELD = ('--neighbour-timeout', '120', '--follower-timeout', '120', '--stall-timeout', '120')
 
 
+@contextmanager
+def stopped(pid: int) -> Iterator[None]:
+    """Hold process ``pid`` (SIGSTOP) for the block; always let it go on (SIGCONT)."""
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        yield
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+
 def test_lockstep_equals_the_engine_while_a_follower_is_stopped_again_and_again(
         tmp_path: Path) -> None:
     domain_id = next_domain_id()
@@ -81,12 +93,9 @@ def test_lockstep_equals_the_engine_while_a_follower_is_stopped_again_and_again(
         pid = pid_of(record / 'logs', 'follower_2', proc)
         for t in (0.5, 1.5, 2.5, 3.5, 4.5):
             p.spin_until(lambda t=t: p.clock_s >= t, f'sim time {t} s', proc)
-            os.kill(pid, signal.SIGSTOP)
-            stopped_at.append(p.clock_s)
-            try:
+            with stopped(pid):
+                stopped_at.append(p.clock_s)
                 time.sleep(STOP_S)         # the fault itself: the process does not run
-            finally:
-                os.kill(pid, signal.SIGCONT)
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
     assert proc.returncode == 0, log
@@ -197,14 +206,10 @@ def test_a_second_run_on_the_same_domain_refuses_and_the_first_is_unchanged(
         # (SIGSTOP) until the second has ended, so that it cannot have ended first (a 4 s
         # run takes ~1 s wall on a quiet machine)
         plant = pid_of(record / 'logs', 'plant', first)
-        os.kill(plant, signal.SIGSTOP)
-        try:
-            with run_orchestrator(tmp_path, PAPER, '--duration', '4', domain_id=domain_id,
-                                  name='second') as second:
-                second.wait(timeout=RUN_TIMEOUT_S)
-                refusal = output(second)
-        finally:
-            os.kill(plant, signal.SIGCONT)
+        with stopped(plant), run_orchestrator(tmp_path, PAPER, '--duration', '4',
+                                              domain_id=domain_id, name='second') as second:
+            second.wait(timeout=RUN_TIMEOUT_S)
+            refusal = output(second)
         first.wait(timeout=RUN_TIMEOUT_S)
         log = output(first)
     assert second.returncode == EXIT_DOMAIN_BUSY, refusal
@@ -278,11 +283,8 @@ def test_foreign_publishers_are_errors_and_a_clock_jump_changes_nothing(tmp_path
             *HELD, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
         plant = pid_of(record / 'logs', 'plant', proc)
         p.spin_until(lambda: p.clock_s >= 0.5, 'sim time 0.5 s', proc)
-        os.kill(plant, signal.SIGSTOP)
-        try:
+        with stopped(plant):
             watch_the_stranger(p, proc)
-        finally:
-            os.kill(plant, signal.SIGCONT)
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
     assert proc.returncode == 0, log
@@ -397,17 +399,14 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
         # every teleport's step is past (the probe's /clock lags, if at all)
         p.spin_until(lambda: p.clock_s >= (max(sent) + 1) * period, 'the teleports\' steps',
                      proc)
-        os.kill(plant, signal.SIGSTOP)
 
         def refused(node: str) -> int:
             status = p.status(node)
             return -1 if status is None else int(values_of(status)['dropped:implausible'])
-        try:
+        with stopped(plant):
             p.spin_until(lambda: refused('/robot_1/follower') >= 2 * len(sent)
                          and refused('/robot_3/follower') >= len(sent),
                          'followers 1 and 3 refused every teleport', proc)
-        finally:
-            os.kill(plant, signal.SIGCONT)
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
     assert proc.returncode == 0, log
