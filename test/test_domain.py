@@ -120,3 +120,67 @@ def test_ros_security_variables_pass_through_to_every_node(
         monkeypatch.setenv(key, value)
     env = orchestrator.run_environment(9, False, tmp_path)
     assert {key: env[key] for key in values} == values
+
+
+LOCAL_ONLY = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+
+
+@pytest.mark.parametrize(('env', 'expected'), [
+    (LOCAL_ONLY, True),
+    ({'ROS_LOCALHOST_ONLY': '1'}, True),
+    ({}, False),                                            # Jazzy's default: SUBNET
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}, False),
+    ({**LOCAL_ONLY, 'ROS_STATIC_PEERS': '192.168.1.7'}, False),
+    ({**LOCAL_ONLY, 'ROS_DISCOVERY_SERVER': '127.0.0.1:11811'}, False),
+    ({**LOCAL_ONLY, 'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}, False),
+    ({**LOCAL_ONLY, 'FASTRTPS_DEFAULT_PROFILES_FILE': '/somewhere/else.xml'}, False),
+])
+def test_only_this_host_is_told_from_the_discovery_settings(env: dict[str, str],
+                                                            expected: bool) -> None:
+    assert domain.only_this_host(env) is expected
+
+
+def test_our_own_profile_keeps_discovery_on_this_host() -> None:
+    from formation_control.ros.share import FASTDDS_PROFILE, config_file
+
+    ours = config_file(FASTDDS_PROFILE)
+    assert ours is not None
+    assert domain.only_this_host({**LOCAL_ONLY, 'FASTRTPS_DEFAULT_PROFILES_FILE': str(ours)})
+
+
+def test_shared_memory_port_files_are_told_by_their_domain(tmp_path: Path) -> None:
+    base = domain.PORT_BASE + domain.DOMAIN_GAIN * 3
+    for name in (f'fastrtps_port{base + 11}', f'fastrtps_port{base + 11}_el',
+                 f'fastrtps_port{base + 250}', 'fastrtps_0123abcd', 'fastrtps_portx'):
+        (tmp_path / name).touch()
+    assert domain.shm_port_files(3, tmp_path) == [f'fastrtps_port{base + 11}']
+    assert domain.shm_port_files(4, tmp_path) == [f'fastrtps_port{base + 250}']
+    assert domain.shm_port_files(3, tmp_path / 'absent') == []
+
+
+def test_no_look_on_this_host_only_when_no_participant_holds_the_domain(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import rclpy
+
+    looked: list[int] = []
+
+    def init(*args: object, domain_id: int = -1, **kwargs: object) -> None:
+        looked.append(domain_id)
+        raise RuntimeError('looked')              # stands for the graph look
+    monkeypatch.setattr(rclpy, 'init', init)
+    monkeypatch.setattr(domain, 'SHM_DIR', tmp_path)
+    monkeypatch.setattr(domain, 'local_participant_ids', lambda d, *a, **k: [])
+    assert domain.nodes_on(9, LOCAL_ONLY) == []
+    assert looked == []
+    # beyond this host, or with a port file of the domain, or a participant: a look
+    base = domain.PORT_BASE + domain.DOMAIN_GAIN * 9
+    for env, port_file, participants in (({}, False, []), (LOCAL_ONLY, True, []),
+                                         (LOCAL_ONLY, False, [0])):
+        monkeypatch.setattr(domain, 'local_participant_ids', lambda d, *a, p=participants,
+                            **k: p)
+        if port_file:
+            (tmp_path / f'fastrtps_port{base + 11}').touch()
+        with pytest.raises(RuntimeError, match='looked'):
+            domain.nodes_on(9, env)
+        (tmp_path / f'fastrtps_port{base + 11}').unlink(missing_ok=True)
+    assert looked == [9, 9, 9]

@@ -39,6 +39,7 @@ from typing import Any
 
 from formation_control.core import config
 from formation_control.ros.parameters import ParamSpec
+from formation_control.ros.share import FASTDDS_PROFILE, config_file
 
 #: Domain ids a run picks from when none is given (inclusive; test/dds_support.py hands
 #: out 102..232, so tests that give their own never meet a picked one).
@@ -60,6 +61,8 @@ MAX_PARTICIPANT_ID = (DOMAIN_GAIN - 1 - USER_OFFSET) // PARTICIPANT_GAIN
 DISCOVERY_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATIC_PEERS', 'ROS_LOCALHOST_ONLY',
                  'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS',
                  'RMW_IMPLEMENTATION')
+#: Where Fast DDS keeps its shared-memory port files (``fastrtps_port<N>``).
+SHM_DIR = Path('/dev/shm')
 
 
 #: The plant's parameter: nodes not of the run that may live on its domain.
@@ -170,6 +173,34 @@ def local_participant_ids(domain_id: int, ports: set[int] | None = None) -> list
             and base + USER_OFFSET + PARTICIPANT_GAIN * p in ports]
 
 
+def shm_port_files(domain_id: int, shm_dir: Path | None = None) -> list[str]:
+    """Fast DDS shared-memory port files of ``domain_id``'s RTPS ports (maybe stale)."""
+    base = PORT_BASE + DOMAIN_GAIN * domain_id
+    with contextlib.suppress(OSError):
+        return sorted(name for name in os.listdir(SHM_DIR if shm_dir is None else shm_dir)
+                      if name.startswith('fastrtps_port') and name[13:].isdigit()
+                      and base <= int(name[13:]) < base + DOMAIN_GAIN)
+    return []
+
+
+def only_this_host(env: Mapping[str, str]) -> bool:
+    """Whether ``env``'s discovery reaches nothing but this host's participants.
+
+    True for Fast DDS (the default rmw) with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (or
+    the older ``ROS_LOCALHOST_ONLY=1``), no static peers, no discovery server and no Fast DDS
+    profile but this project's (which changes timing only). Then every participant that
+    could share a domain with the run binds that domain's well-known ports here.
+    """
+    range_ = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '')
+    localhost = range_ == 'LOCALHOST' or (range_ in ('', 'SYSTEM_DEFAULT')
+                                          and env.get('ROS_LOCALHOST_ONLY') == '1')
+    profile = env.get('FASTRTPS_DEFAULT_PROFILES_FILE', '')
+    return (localhost and env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') == 'rmw_fastrtps_cpp'
+            and not env.get('ROS_STATIC_PEERS', '').strip()
+            and not env.get('ROS_DISCOVERY_SERVER', '').strip()
+            and (not profile or profile == str(config_file(FASTDDS_PROFILE))))
+
+
 def participants_seen(node: Any) -> int:
     """How many DDS participants besides ``node``'s own have named endpoints on its graph.
 
@@ -200,12 +231,16 @@ def nodes_on(domain_id: int, env: Mapping[str, str], wait_s: float = DISCOVERY_W
     the graph for ``wait_s``; it is not counted. When participants of the domain live on
     this host (:func:`local_participant_ids`) and none of their nodes counts yet, it
     watches on until it has discovered as many participants, at most
-    LOCAL_PARTICIPANT_WAIT_S.
+    LOCAL_PARTICIPANT_WAIT_S. When discovery reaches this host only (:func:`only_this_host`)
+    and no participant of the domain lives here (neither its ports nor shared-memory port
+    files), there is nobody to see: no look at all (it took ~1.1 s of every start).
     """
+    local = len(local_participant_ids(domain_id))     # before ours binds its own
+    if not local and only_this_host(env) and not shm_port_files(domain_id):
+        return []
     import rclpy
     from rclpy.context import Context
 
-    local = len(local_participant_ids(domain_id))     # before ours binds its own
     longest = max(wait_s, LOCAL_PARTICIPANT_WAIT_S) if local else wait_s
     with _environment(env):
         context = Context()
