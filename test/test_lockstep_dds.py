@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -70,6 +71,24 @@ TIMEOUTS = ('--neighbour-timeout', '3', '--follower-timeout', '4')
 #: Timeouts of a run whose plant a test holds (SIGSTOP) while it watches: nobody gives up on
 #: anybody (a hold in mid-step leaves some followers a step ahead of the others).
 HELD = ('--neighbour-timeout', '120', '--follower-timeout', '120', '--stall-timeout', '120')
+#: The project's Fast DDS profile (its participant lease: 3 s).
+PROFILE = Path(__file__).resolve().parent.parent / 'config' / 'fastdds_localhost.xml'
+#: Participant lease of a run whose processes a test holds [s]: longer than any hold. With
+#: the profile's 3 s, a process held 3 s is gone for everybody (the plant gives up on it),
+#: and once let go it has lost its peers too and rediscovers them after the step's pose was
+#: sent (measured: under load a 1 s hold of the torque-limit test lasted 3 s; the follower
+#: then stalled for good).
+HELD_LEASE_S = 600
+
+
+def held_env(tmp: Path) -> dict[str, str]:
+    """Environment of a run a test holds processes of: the project's profile, long lease."""
+    text, count = re.subn(r'(<leaseDuration>\s*<sec>)\d+(</sec>)', rf'\g<1>{HELD_LEASE_S}\2',
+                          PROFILE.read_text())
+    assert count == 1, f'no participant lease in {PROFILE}'
+    profile = tmp / 'fastdds_held.xml'
+    profile.write_text(text)
+    return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile)}
 
 
 @contextmanager
@@ -201,13 +220,15 @@ def test_a_second_run_on_the_same_domain_refuses_and_the_first_is_unchanged(
     domain_id = next_domain_id()
     record = tmp_path / 'first'
     with run_orchestrator(tmp_path, PAPER, '--duration', '4', '--record', str(record),
-                          '--no-figures', *HELD, domain_id=domain_id, name='first') as first:
+                          '--no-figures', *HELD, domain_id=domain_id, name='first',
+                          env=held_env(tmp_path)) as first:
         # processes.json is written once the first run holds the domain; its plant is held
         # (SIGSTOP) until the second has ended, so that it cannot have ended first (a 4 s
         # run takes ~1 s wall on a quiet machine)
         plant = pid_of(record / 'logs', 'plant', first)
         with stopped(plant), run_orchestrator(tmp_path, PAPER, '--duration', '4',
-                                              domain_id=domain_id, name='second') as second:
+                                              domain_id=domain_id, name='second',
+                                              env=held_env(tmp_path)) as second:
             second.wait(timeout=RUN_TIMEOUT_S)
             refusal = output(second)
         first.wait(timeout=RUN_TIMEOUT_S)
@@ -280,7 +301,7 @@ def test_foreign_publishers_are_errors_and_a_clock_jump_changes_nothing(tmp_path
     # of 4 s took 0.96 s wall on a quiet machine, over before the reports came
     with probe(domain_id) as p, run_orchestrator(
             tmp_path, PAPER, '--duration', '4', '--record', str(record), '--no-figures',
-            *HELD, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+            *HELD, *WAIT_FOR_PROBE, domain_id=domain_id, env=held_env(tmp_path)) as proc:
         plant = pid_of(record / 'logs', 'plant', proc)
         p.spin_until(lambda: p.clock_s >= 0.5, 'sim time 0.5 s', proc)
         with stopped(plant):
@@ -307,7 +328,7 @@ def test_an_effort_above_the_torque_limit_is_saturated_and_counted(tmp_path: Pat
     record = tmp_path / 'rec'
     with probe(domain_id) as p, run_orchestrator(
             tmp_path, PAPER, '--duration', '3', '--record', str(record), '--no-figures',
-            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+            *TIMEOUTS, *WAIT_FOR_PROBE, domain_id=domain_id, env=held_env(tmp_path)) as proc:
         pid = pid_of(record / 'logs', 'follower_1', proc)
         pusher = p.node.create_publisher(JointState, '/robot_1/wheel_effort',
                                          QoSProfile(depth=1))
@@ -380,7 +401,7 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
     # a quiet machine and ended before the report came)
     with probe(domain_id) as p, run_orchestrator(
             tmp_path, PAPER, '--duration', '8', '--record', str(record), '--no-figures',
-            *HELD, *WAIT_FOR_PROBE, domain_id=domain_id) as proc:
+            *HELD, *WAIT_FOR_PROBE, domain_id=domain_id, env=held_env(tmp_path)) as proc:
         plant = pid_of(record / 'logs', 'plant', proc)
         leader = p.node.create_publisher(Odometry, '/leader/state', QoSProfile(depth=10))
         estimate = p.node.create_publisher(Odometry, '/robot_2/leader_estimate',
