@@ -285,8 +285,20 @@ def watch_the_stranger(p: Probe, proc: subprocess.Popen) -> None:
                  'follower 1 reports the stranger', proc)
     p.spin_until(lambda: reported('/leader', f'/clock by {PROBE_NODE}'),
                  'the leader reports the stranger', proc)
-    p.spin_until(lambda: int(values_of(p.status('/leader'))['dropped:future_stamp']) >= 1,
-                 'the leader dropped the jump', proc)
+    # sent again each 0.5 s until counted: a sample published before the leader's reader
+    # has matched the probe's writer (the writer side may match first) is not delivered
+    # (a soak failure: the one jump never came, 60 s, with the stranger reported)
+    last_sent = time.monotonic()
+
+    def jump_dropped() -> bool:
+        nonlocal last_sent
+        if int(values_of(p.status('/leader'))['dropped:future_stamp']) >= 1:
+            return True
+        if time.monotonic() - last_sent >= 0.5:
+            jumper.publish(Clock(clock=Time(sec=1000)))
+            last_sent = time.monotonic()
+        return False
+    p.spin_until(jump_dropped, 'the leader dropped the jump', proc)
     p.spin_until(lambda: p.status('/robot_3/follower') is not None and values_of(
         p.status('/robot_3/follower')).get(
         'foreign_publishers:/robot_2/leader_estimate') == f'[{PROBE_NODE}]',
@@ -375,6 +387,13 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
     the probe's view of /clock lags by its whole queue (depth 100); 100 steps (1 s) keep
     them out of reach (1.2 m for the leader, 5.8 m for an estimate). Without the check they
     would be used at that step and the real ones dropped as out of order.
+
+    Not every teleport need reach a follower as a refusal: a sample sent before the
+    follower's reader has matched the probe's writer is not delivered, a KEEP_LAST queue
+    that overflows loses its oldest, and one that comes after its step's real input is
+    dropped as stale (soak failure: "refused every teleport" never came). What holds for
+    every teleport is that none is used: the run equals the engine. Counted: at least one
+    refusal per follower, and no more than were sent (no real input is implausible).
     """
     from nav_msgs.msg import Odometry
     from rclpy.qos import QoSProfile
@@ -425,13 +444,16 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
             status = p.status(node)
             return -1 if status is None else int(values_of(status)['dropped:implausible'])
         with stopped(plant):
-            p.spin_until(lambda: refused('/robot_1/follower') >= 2 * len(sent)
-                         and refused('/robot_3/follower') >= len(sent),
-                         'followers 1 and 3 refused every teleport', proc)
+            p.spin_until(lambda: refused('/robot_1/follower') >= 1
+                         and refused('/robot_3/follower') >= 1,
+                         'followers 1 and 3 refused teleports', proc)
+            # nothing but teleports is implausible: follower 1 hears both kinds, 3 robot 2's
+            counts = refused('/robot_1/follower'), refused('/robot_3/follower')
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
     assert proc.returncode == 0, log
     assert len(sent) >= 5, sent
+    assert counts[0] <= 2 * len(sent) and counts[1] <= len(sent), (counts, len(sent))
     run = bag.read_run(record / 'bag')
     ref = engine.run(SCN, duration=8.0)
     assert truth_difference(run, ref) < TOLERANCE
