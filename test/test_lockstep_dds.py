@@ -59,6 +59,7 @@ from formation_control.core.params import load_scenario
 from formation_control.nodes.plant_node import FOLLOWER_TIMEOUT
 from formation_control.ros.names import EXIT_DOMAIN_BUSY, EXIT_STALLED
 from formation_control.ros.runtime import WIND_DOWN_TIMEOUT_S
+from formation_control.ros.share import FASTDDS_PROFILE, config_file
 from formation_control.tools.run.supervisor import WATCH_PERIOD_S
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
@@ -72,7 +73,7 @@ TIMEOUTS = ('--neighbour-timeout', '3', '--follower-timeout', '4')
 #: anybody (a hold in mid-step leaves some followers a step ahead of the others).
 HELD = ('--neighbour-timeout', '120', '--follower-timeout', '120', '--stall-timeout', '120')
 #: The project's Fast DDS profile (its participant lease: 3 s).
-PROFILE = Path(__file__).resolve().parent.parent / 'config' / 'fastdds_localhost.xml'
+PROFILE = config_file(FASTDDS_PROFILE)
 #: Participant lease of a run whose processes a test holds [s]: longer than any hold. With
 #: the profile's 3 s, a process held 3 s is gone for everybody (the plant gives up on it),
 #: and once let go it has lost its peers too and rediscovers them after the step's pose was
@@ -83,6 +84,7 @@ HELD_LEASE_S = 600
 
 def held_env(tmp: Path) -> dict[str, str]:
     """Environment of a run a test holds processes of: the project's profile, long lease."""
+    assert PROFILE is not None, f'no {FASTDDS_PROFILE} in config/'
     text, count = re.subn(r'(<leaseDuration>\s*<sec>)\d+(</sec>)', rf'\g<1>{HELD_LEASE_S}\2',
                           PROFILE.read_text())
     assert count == 1, f'no participant lease in {PROFILE}'
@@ -219,16 +221,17 @@ def test_a_second_run_on_the_same_domain_refuses_and_the_first_is_unchanged(
         tmp_path: Path) -> None:
     domain_id = next_domain_id()
     record = tmp_path / 'first'
+    env = held_env(tmp_path)
     with run_orchestrator(tmp_path, PAPER, '--duration', '4', '--record', str(record),
                           '--no-figures', *HELD, domain_id=domain_id, name='first',
-                          env=held_env(tmp_path)) as first:
+                          env=env) as first:
         # processes.json is written once the first run holds the domain; its plant is held
         # (SIGSTOP) until the second has ended, so that it cannot have ended first (a 4 s
         # run takes ~1 s wall on a quiet machine)
         plant = pid_of(record / 'logs', 'plant', first)
         with stopped(plant), run_orchestrator(tmp_path, PAPER, '--duration', '4',
                                               domain_id=domain_id, name='second',
-                                              env=held_env(tmp_path)) as second:
+                                              env=env) as second:
             second.wait(timeout=RUN_TIMEOUT_S)
             refusal = output(second)
         first.wait(timeout=RUN_TIMEOUT_S)
@@ -347,8 +350,7 @@ def test_an_effort_above_the_torque_limit_is_saturated_and_counted(tmp_path: Pat
         p.spin_until(lambda: pusher.get_subscription_count() >= 1 and p.clock_s >= 1.0,
                      'sim time 1 s, the plant matched', proc)
         # follower 1 stopped: the plant waits for its effort of the step it is at
-        os.kill(pid, signal.SIGSTOP)
-        try:
+        with stopped(pid):
             time.sleep(0.5)      # the fault: follower 1 stays stopped; the plant waits
             # the plant is held at its step (follower_timeout 4 s): take every /clock tick
             # that is on its way, until none came for 0.5 s, to know which step that is
@@ -364,8 +366,6 @@ def test_an_effort_above_the_torque_limit_is_saturated_and_counted(tmp_path: Pat
             pusher.publish(msg)                        # 5000 times the torque limit
             p.spin_until(lambda: p.clock_s > k * SCN.scenario.control_period,
                          'the plant took it and went on', proc)
-        finally:
-            os.kill(pid, signal.SIGCONT)
         proc.wait(timeout=RUN_TIMEOUT_S)
         log = output(proc)
     assert proc.returncode == 0, log

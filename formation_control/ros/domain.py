@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import re
 import tempfile
 import time
 from collections.abc import Iterator, Mapping, Sequence
@@ -40,6 +41,7 @@ from typing import Any
 from formation_control.core import config
 from formation_control.ros.parameters import ParamSpec
 from formation_control.ros.share import FASTDDS_PROFILE, config_file
+from formation_control.ros.shm_ports import SHM_DIR
 
 #: Domain ids a run picks from when none is given (inclusive; test/dds_support.py hands
 #: out 102..232, so tests that give their own never meet a picked one).
@@ -61,8 +63,8 @@ MAX_PARTICIPANT_ID = (DOMAIN_GAIN - 1 - USER_OFFSET) // PARTICIPANT_GAIN
 DISCOVERY_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATIC_PEERS', 'ROS_LOCALHOST_ONLY',
                  'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS',
                  'RMW_IMPLEMENTATION')
-#: Where Fast DDS keeps its shared-memory port files (``fastrtps_port<N>``).
-SHM_DIR = Path('/dev/shm')
+#: A Fast DDS shared-memory port file in SHM_DIR, named by its port number.
+SHM_PORT_FILE = re.compile(r'fastrtps_port(\d+)')
 
 
 #: The plant's parameter: nodes not of the run that may live on its domain.
@@ -178,8 +180,8 @@ def shm_port_files(domain_id: int, shm_dir: Path | None = None) -> list[str]:
     base = PORT_BASE + DOMAIN_GAIN * domain_id
     with contextlib.suppress(OSError):
         return sorted(name for name in os.listdir(SHM_DIR if shm_dir is None else shm_dir)
-                      if name.startswith('fastrtps_port') and name[13:].isdigit()
-                      and base <= int(name[13:]) < base + DOMAIN_GAIN)
+                      if (match := SHM_PORT_FILE.fullmatch(name))
+                      and base <= int(match.group(1)) < base + DOMAIN_GAIN)
     return []
 
 
