@@ -16,6 +16,7 @@ from formation_control.core import engine, faults
 from formation_control.core.faults import LEADER, FaultModel, fault_model_from_dict
 from formation_control.core.inbox import (
     LOCKSTEP_HOLD_STEPS,
+    REBASE_AFTER_POSES,
     Inbox,
     TeamInbox,
     information_age,
@@ -132,6 +133,62 @@ def test_a_source_given_up_on_is_no_longer_awaited_until_heard_again() -> None:
     assert box.silence() == ([3], False)
     assert box.heard_again(3) and not box.heard_again(3)
     assert box.silence() == ([], False)
+
+
+def test_a_lost_pose_superseded_by_a_later_one_is_skipped_to_the_plants_newest() -> None:
+    box = inbox()
+    for k in range(2):
+        offer_all(box, k)
+        box.commit(k, box.lockstep_inputs(k))
+    assert box.next_step == 2 and box.superseded() is None      # nothing held
+    # pose 2 lost (sent while the match was down); the plant went on to 3 and 4
+    for k in (3, 4):
+        assert isinstance(box.offer_pose(pose(k), k, 100), Accepted)
+    assert box.lockstep_inputs(2) is None
+    assert box.superseded() == 4                                # the plant's newest
+    with pytest.raises(ValueError, match='cannot skip from step 2 to step 5'):
+        box.skip_to(5)                                          # no pose 5 held
+    assert box.skip_to(4) == 2
+    assert box.next_step == 4 and sorted(box.poses) == [4]      # pose 3 is of no use now
+    assert box.superseded() is None
+    for source in (LEADER, 2, 3):
+        box.offer(source, estimate(3 if source != LEADER else 4, 0.02), 4, 100)
+    selection = box.lockstep_inputs(4)
+    assert selection.awaited == [] and {j: h.step for j, h in selection.heard.items()} == {
+        2: 3, 3: 3}
+    box.commit(4, selection)
+    assert box.last_step == 4 and box.next_step == 5
+    # only a *later* pose supersedes: the next one held, or none, is waited for
+    box.offer_pose(pose(5), 5, 100)
+    assert box.superseded() is None
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_poses_far_ahead_in_a_row_mean_the_plant_went_on_and_one_stray_is_dropped(
+        mode: str) -> None:
+    box = inbox(mode)
+    assert isinstance(box.offer_pose(pose(0), 0, 100), Accepted)
+    # one stray stamp far ahead, then poses in order again: the stray is dropped
+    assert box.offer_pose(pose(5000), 0, 100) == Dropped('future_stamp', 5000)
+    assert isinstance(box.offer_pose(pose(1), 0, 100), Accepted)
+    # the plant went on without this follower: poses 900, 901, ... beyond the tolerance
+    first = 900
+    for n in range(REBASE_AFTER_POSES - 1):
+        assert box.offer_pose(pose(first + n), 1, 100) == Dropped('future_stamp', first + n)
+    # a gap in the run starts it again
+    assert box.offer_pose(pose(2000), 1, 100) == Dropped('future_stamp', 2000)
+    for n in range(REBASE_AFTER_POSES - 1):
+        assert box.offer_pose(pose(3000 + n), 1, 100) == Dropped('future_stamp', 3000 + n)
+    assert box.rebased == 0
+    newest = 3000 + REBASE_AFTER_POSES - 1
+    verdict = box.offer_pose(pose(newest), 1, 100)
+    assert isinstance(verdict, Accepted) and verdict.step == newest
+    assert box.rebased == 1 and box.newest_pose == newest
+    assert isinstance(box.offer_pose(pose(newest + 1), newest, 100), Accepted)
+    if mode == 'lockstep':
+        # poses 2 .. newest-1 will not come: the next step is the plant's
+        assert box.next_step == newest and sorted(box.poses) == [newest, newest + 1]
+        assert box.superseded() is None
 
 
 def test_a_dropped_estimate_is_not_waited_for() -> None:

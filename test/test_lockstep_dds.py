@@ -214,6 +214,49 @@ def test_the_only_follower_killed_ends_the_run_with_an_error(
     check_stalled(proc, log, exit_s, bag_path)
 
 
+#: Wall seconds a follower is frozen: beyond the plant's 2 s follower_timeout (the plant
+#: goes on without it, and the poses it sends meanwhile do not reach the follower in time).
+FREEZE_S = 5.0
+
+
+def test_a_follower_frozen_while_the_plant_goes_on_takes_the_plants_clock_again(
+        tmp_path: Path) -> None:
+    domain_id = next_domain_id()
+    record = tmp_path / 'rec'
+    # a lease longer than the freeze (held_env): with the profile's 3 s the others also see
+    # follower 1 leave the graph and meet it again, and then, in 3 of 11 runs (shared
+    # memory or UDP alike), no sample passed between it and them any more (Fast DDS
+    # discovery, not this code: README "Failures at run time"); nobody ends the run for a
+    # 5 s silence
+    with probe(domain_id) as p, run_orchestrator(
+            tmp_path, PAPER, '--duration', '60', '--record', str(record), '--no-figures',
+            '--stall-timeout', '60', *WAIT_FOR_PROBE, domain_id=domain_id,
+            env=held_env(tmp_path)) as proc:
+        pid = pid_of(record / 'logs', 'follower_1', proc)
+        p.spin_until(lambda: p.clock_s >= 1.0, 'sim time 1 s', proc)
+        with stopped(pid):
+            time.sleep(FREEZE_S)      # the fault itself: the process does not run
+        assert proc.poll() is None, 'the run ended while follower 1 was frozen: too short'
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        log = output(proc)
+    assert proc.returncode == 0, log
+    logs = record / 'logs'
+    plant = (logs / 'plant.err').read_text()
+    follower = (logs / 'follower_1.err').read_text()
+    # the plant went on without it, and took it back when its effort came again
+    assert 'no longer waiting for them' in plant and 'follower 1 is back at step' in plant, \
+        plant
+    # the poses sent while it was frozen are lost: it took the plant's clock where it was
+    assert re.search(r'the plant has gone on to step \d+ without this follower|the pose of '
+                     r'steps? [\d-]+ never came', follower), follower
+    assert 'Traceback' not in follower and 'no progress' not in follower, follower
+    run = bag.read_run(record / 'bag')
+    n1 = run.robot_ids.index(1)
+    stepped = np.isfinite(run.effort[:, n1, 0])
+    assert stepped[run.t >= run.t[-1] - 1.0].all()      # stepping again, up to the end
+    assert not stepped.all()                             # and not over the freeze
+
+
 # -- isolated runs (issue 9.3) --------------------------------------------------------------
 
 

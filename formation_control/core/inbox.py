@@ -14,11 +14,18 @@ pure function of the message, so which message a step uses is known in advance.
   never replaced by an older message. A source given up on (:meth:`Inbox.give_up`: the
   node saw its publisher leave the graph, or it was silent past the node's wall-clock
   timeout) is no longer awaited: it is left out (counted in ``left_out``) until it is
-  heard again; a wanted message of it that is held is still used.
+  heard again; a wanted message of it that is held is still used. A lost pose is not
+  awaited for ever: when a later pose is held and the next one is not (:meth:`Inbox.superseded`),
+  the next one was lost and the plant has gone on, and the node may skip to the later one
+  (:meth:`Inbox.skip_to`; the core predicts over the gap, as in realtime).
 - realtime (:meth:`Inbox.realtime_inputs`): step k is computed on pose k with the newest
   usable message of each source not older than ``max_age`` steps (``stale_after``).
 - staleness: a message older than ``max_age`` steps before the last step is dropped on
   arrival (``stale``, :mod:`formation_control.core.inputs`).
+- a pose stamped more than ``future_steps`` after the follower's newest is dropped
+  (``future_stamp``) unless it is the :data:`REBASE_AFTER_POSES`-th of such poses in a
+  row, each one step after the last: then the plant has gone on while the follower was
+  frozen or cut off, and the pose is accepted (counted in ``rebased``).
 - future stamps: in realtime a leader state or estimate stamped more than the node's
   ``future_steps`` (its ``future_tolerance`` in sim seconds) after its current step is
   dropped (``future_stamp``). In lockstep the leader state of step k may arrive any time
@@ -54,6 +61,11 @@ CUTOFF_AFTER_S = 0.5
 #: estimate may be stamped and still be held (later: ``future_stamp``); bounds memory
 #: (a few hundred kB per link) whatever the rate of a source that runs ahead.
 LOCKSTEP_HOLD_STEPS = 4096
+#: Consecutive poses, each one step after the last, all stamped beyond the node's future
+#: tolerance, after which the plant is taken to have gone on without this follower (it was
+#: frozen or cut off from the plant for longer than the tolerance): the newest is accepted.
+#: One stray far-future stamp is still dropped.
+REBASE_AFTER_POSES = 10
 
 
 def max_age_steps(stale_after: float, period: float) -> int:
@@ -199,6 +211,9 @@ class Inbox:
         self.poses: dict[int, np.ndarray] = {}      # lockstep: poses not yet used
         self.newest_pose = -1
         self.last_step = -1
+        self._skipped_to: int | None = None  # lockstep: the step after lost poses
+        self._ahead = (-1, 0)                # newest pose beyond the tolerance, how many in a row
+        self.rebased = 0                     # times the plant was found to have gone on
         self.silent: set[int] = set()       # lockstep: sources given up on (LEADER too)
         self.left_out: dict[int, int] = {}  # source -> steps computed without it
         self.info_age = 0.0                 # of the estimate published at the last step
@@ -230,13 +245,27 @@ class Inbox:
     def offer_pose(self, message: Incoming | None, reference: int, future_steps: int
                    ) -> Accepted | Dropped:
         """Validate a measured pose; hold it (lockstep) or just note it (realtime)."""
-        verdict = check_input(message, newest=max(self.newest_pose, self.last_step),
-                              reference=reference, future_steps=future_steps,
-                              frame=self.frame)
+        newest = max(self.newest_pose, self.last_step)
+        verdict = check_input(message, newest=newest, reference=reference,
+                              future_steps=future_steps, frame=self.frame)
+        took_clock = False
+        if (isinstance(verdict, Dropped) and verdict.cause == 'future_stamp'
+                and verdict.step is not None):
+            last, count = self._ahead
+            self._ahead = (verdict.step, count + 1 if verdict.step == last + 1 else 1)
+            if self._ahead[1] >= REBASE_AFTER_POSES:
+                # the plant has gone on: its clock is this follower's (see the constant)
+                verdict = check_input(message, newest=newest, reference=verdict.step,
+                                      future_steps=0, frame=self.frame)
+                took_clock = True
+                self.rebased += 1
         if isinstance(verdict, Accepted):
+            self._ahead = (-1, 0)
             self.newest_pose = verdict.step
             if self.lockstep:
                 self.poses[verdict.step] = verdict.values
+                if took_clock and verdict.step > self.next_step:
+                    self.skip_to(verdict.step)   # the poses before it were sent and lost
         return verdict
 
     def offer(self, source: int, message: Incoming | None, reference: int, future_steps: int
@@ -272,6 +301,35 @@ class Inbox:
         return False
 
     # -- which messages a step uses ----------------------------------------------------------
+    @property
+    def next_step(self) -> int:
+        """Lockstep: the step to compute next (the one after the last, unless skipped to)."""
+        return self.last_step + 1 if self._skipped_to is None else self._skipped_to
+
+    def superseded(self) -> int | None:
+        """Lockstep: the newest held pose if the next step's pose is missing and it is later.
+
+        The plant's poses come in order over a reliable topic, so a later pose held without
+        the next one means that one will not come: it was sent while this follower's match
+        with the plant was down (its lease ran out on a peer, or the peer's) and the plant,
+        no longer waiting for this follower, has gone on.
+        """
+        k = self.next_step
+        if k in self.poses or not self.poses:
+            return None
+        newest = max(self.poses)
+        return newest if newest > k else None
+
+    def skip_to(self, k: int) -> int:
+        """Lockstep: compute step k next, giving up on the poses before it; return how many."""
+        skipped = k - self.next_step
+        if skipped <= 0 or k not in self.poses:
+            raise ValueError(f'cannot skip from step {self.next_step} to step {k}')
+        for step in [s for s in self.poses if s < k]:
+            del self.poses[step]
+        self._skipped_to = k
+        return skipped
+
     def lockstep_inputs(self, k: int) -> Selection | None:
         """Return the inputs of step k and what is still awaited; None without pose k."""
         pose = self.poses.get(k)
@@ -337,6 +395,7 @@ class Inbox:
         for source in missing:
             self.left_out[source] = self.left_out.get(source, 0) + 1
         self.last_step = k
+        self._skipped_to = None
         for _, link in self.links():
             link.prune(k, self.max_age)
         for step in [s for s in self.poses if s <= k]:

@@ -228,11 +228,17 @@ class FollowerNode(FormationNode):
     def on_pose(self, data: bytes) -> None:
         """Take a serialised PoseStamped of this robot."""
         self.health.input(self.pose_topic)
+        rebased = self.inbox.rebased
         verdict = self.inbox.offer_pose(codec.decode_pose_input(data, self.period_ns),
                                         self._reference_step(), self._future_steps())
         if not self._counted(self.pose_topic, verdict):
             return
         assert isinstance(verdict, Accepted)
+        if self.inbox.rebased > rebased:
+            self.get_logger().error(
+                f'step {self.step_index}: the plant has gone on to step {verdict.step} without '
+                f'this follower ({inbox.REBASE_AFTER_POSES} poses in a row beyond the future '
+                'tolerance: it was frozen or cut off); taking its clock')
         self.advance_clock(verdict.step * self.period_ns)     # a newer pose than any before
         if self.mode == 'realtime':
             self._realtime_step(verdict.step, verdict.values)
@@ -280,8 +286,6 @@ class FollowerNode(FormationNode):
     # -- realtime -----------------------------------------------------------------------------
     def _realtime_step(self, k: int, pose: np.ndarray) -> None:
         arrived = time.monotonic()
-        if k > self.step_index + 1 and self.step_index >= 0:
-            self.step_gaps += k - self.step_index - 1   # poses lost: the core predicts
         self._step(k, self.inbox.realtime_inputs(k, pose))
         if time.monotonic() - arrived > self.period:
             self.overruns += 1         # finished after the plant's next tick: too late
@@ -293,6 +297,8 @@ class FollowerNode(FormationNode):
                                'crash, a test hook)')
         started = time.perf_counter()
         self.progressed()
+        if k > self.step_index + 1 and self.step_index >= 0:
+            self.step_gaps += k - self.step_index - 1   # poses lost: the core predicts
         ages = self.inbox.commit(k, selection)
         out = self.follower.step(k, selection.pose, selection.leader,
                                  {j: h.value for j, h in selection.heard.items()},

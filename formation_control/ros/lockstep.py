@@ -3,7 +3,9 @@
 - :class:`Waiter`: a lockstep follower's waiting: run every step whose inputs are all
   held (:meth:`~formation_control.core.inbox.Inbox.lockstep_inputs`), and give up on an
   awaited source only when its publisher has left the graph (:func:`gone`) or it has been
-  silent for the node's timeout since the step could otherwise run;
+  silent for the node's timeout since the step could otherwise run; and go on from the
+  plant's newest pose when the next one has been superseded for that timeout (it was lost
+  while the match with the plant was down: without this the follower would stall);
 - :class:`HeldInputs`: fault injection of a slow link in timing only (``wall_delay_s`` of
   :mod:`formation_control.core.faults`): each message is handed on after its link's wall
   delay, in the order it came;
@@ -97,10 +99,11 @@ class Waiter:
         # data (a message may arrive before its publisher is on the graph), so only a
         # publisher seen there and then missing means the source is gone
         self.seen_on_graph: set[int] = set()
+        self.superseded_since: float | None = None   # wall time a later pose came first
 
     def pose(self, k: int) -> None:
         """Pose k has been accepted: run what can run."""
-        if k == self.inbox.last_step + 1:
+        if k == self.inbox.next_step:
             self.ready_since = time.monotonic()
         self.run()
 
@@ -112,7 +115,7 @@ class Waiter:
     def run(self) -> None:
         """Run every step whose inputs are all held, in order."""
         while True:
-            k = self.inbox.last_step + 1
+            k = self.inbox.next_step
             selection = self.inbox.lockstep_inputs(k)
             if selection is None or selection.awaited:
                 return
@@ -133,7 +136,9 @@ class Waiter:
         Log each, run what can then run; return whether any was given up on.
         """
         self._note_publishers()
-        k = self.inbox.last_step + 1
+        if self._skip_lost_poses(timeout):
+            return True
+        k = self.inbox.next_step
         selection = self.inbox.lockstep_inputs(k)
         if selection is None or not selection.awaited:
             return False
@@ -154,6 +159,32 @@ class Waiter:
             logger.error(f'step {k}: nothing from {", ".join(map(source_name, silent))} for '
                          f'{timeout} s; going on without (left out of the consensus until '
                          'heard again)')
+        self.run()
+        return True
+
+
+    def _skip_lost_poses(self, timeout: float) -> bool:
+        """Go on from the plant's newest pose if the next one has been lost for ``timeout`` s.
+
+        Waiting for a pose that will not come would stall this follower for good; the plant
+        waits for it again once its effort of the plant's current step comes.
+        """
+        target = self.inbox.superseded()
+        now = time.monotonic()
+        if target is None or self.superseded_since is None:
+            self.superseded_since = None if target is None else now
+            return False
+        if now - self.superseded_since < timeout:
+            return False
+        k = self.inbox.next_step
+        self.inbox.skip_to(target)
+        self.superseded_since = None
+        self.ready_since = now
+        lost = f'step {k}' if target == k + 1 else f'steps {k}-{target - 1}'
+        self.node.get_logger().error(
+            f'step {k}: the pose of {lost} never came and the plant has gone on to step '
+            f'{target} (it was sent while the match with the plant was down); going on from '
+            f'step {target}')
         self.run()
         return True
 
