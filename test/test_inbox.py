@@ -18,12 +18,12 @@ from formation_control.core.inbox import (
     LOCKSTEP_HOLD_STEPS,
     REBASE_AFTER_POSES,
     Inbox,
-    TeamInbox,
     information_age,
     max_age_steps,
 )
 from formation_control.core.inputs import Accepted, Dropped, Incoming
 from formation_control.core.params import load_scenario
+from formation_control.core.team_inbox import TeamInbox
 
 PAPER = Path(__file__).resolve().parent.parent / 'config' / 'paper.yaml'
 SCN = load_scenario(PAPER)

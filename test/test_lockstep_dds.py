@@ -25,6 +25,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -468,9 +469,18 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
         leader = p.node.create_publisher(Odometry, '/leader/state', QoSProfile(depth=10))
         estimate = p.node.create_publisher(Odometry, '/robot_2/leader_estimate',
                                            QoSProfile(depth=10))
-        p.spin_until(lambda: leader.get_subscription_count() >= 1
-                     and estimate.get_subscription_count() >= 2 and p.clock_s >= 0.5,
-                     'sim time 0.5 s, the followers matched', proc)
+
+        def matched(publisher: Any, topic: str, followers: set[str]) -> bool:
+            # counts alone are not enough: the recorder's reader counts too (soak failure:
+            # every teleport sent before follower 1 had matched, none delivered to it)
+            readers = {f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                       for i in p.node.get_subscriptions_info_by_topic(topic)}
+            return followers <= readers and publisher.get_subscription_count() >= len(readers)
+
+        p.spin_until(lambda: matched(leader, '/leader/state', {'/robot_1/follower'})
+                     and matched(estimate, '/robot_2/leader_estimate',
+                                 {'/robot_1/follower', '/robot_3/follower'})
+                     and p.clock_s >= 0.5, 'sim time 0.5 s, the followers matched', proc)
         sent: set[int] = set()
         while len(sent) < 20 and p.clock_s < 2.9:        # stamps within the run's 400 steps
             k = round(p.clock_s / period) + ahead

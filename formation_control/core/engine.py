@@ -2,7 +2,7 @@
 
 Communication semantics are those of the lockstep DDS run (DESIGN.md): which messages
 step k of each follower uses, and the information age it publishes, come from
-:class:`~formation_control.core.inbox.TeamInbox`, the follower node's inbox rules over the
+:class:`~formation_control.core.team_inbox.TeamInbox`, the follower node's inbox rules over the
 whole team (pose k, leader state k, the neighbours' leader estimates of step k-1); every
 communicated heading goes through a quaternion and back as in a message. The followers run
 through ``follower_step`` (the same function a follower node's ``Follower`` calls),
@@ -20,10 +20,10 @@ import numpy as np
 from formation_control.core import model
 from formation_control.core.angles import roundtrip_yaw, wrap
 from formation_control.core.follower import follower_step, initial_state, noise_generator
-from formation_control.core.inbox import TeamInbox
 from formation_control.core.leader import leader_state, slot_positions
 from formation_control.core.params import Scenario
 from formation_control.core.recording import RunArrays
+from formation_control.core.team_inbox import TeamInbox
 
 
 def measure(truth: np.ndarray) -> np.ndarray:

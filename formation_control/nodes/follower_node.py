@@ -129,14 +129,10 @@ class FollowerNode(FormationNode):
                                  self.period, self.mode == 'lockstep', FRAME_ID,
                                  LEADER_CHILD_FRAME, self.stale_after,
                                  Plausibility(team_reaches(scn), self.period))
-        self.step_gaps = 0
-        self.overruns = 0
-        self._step_ms_max = 0.0
-        self._step_ms_sum = 0.0
-        self._steps_done = 0
-        self.gain_updates = 0
+        self.step_gaps = self.overruns = 0
+        self._step_ms_max = self._step_ms_sum = 0.0
+        self._steps_done = self.gain_updates = self._resets_logged = 0
         self._implausible_reported = 0       # refusals already in a WARN status
-        self._resets_logged = 0
         self._degraded: tuple = ()
         self.ready = False                   # matched on every edge; cmd_vel advertised
         self._cmd_pub: Any = None
@@ -147,7 +143,6 @@ class FollowerNode(FormationNode):
             source: link.fates.faults.wall_delay_s for source, link in self.inbox.links()
             if link.fates.faults.wall_delay_s > 0}, self._offer)
         self._ages = AgePairs(self._inputs.receive, lambda: self.neighbour_timeout)
-
         rid = self.robot_id
         self._effort_encoder = codec.WheelEffortEncoder()
         self._estimate_encoder = codec.OdometryEncoder(LEADER_CHILD_FRAME)
@@ -235,10 +230,9 @@ class FollowerNode(FormationNode):
             return
         assert isinstance(verdict, Accepted)
         if self.inbox.rebased > rebased:
-            self.get_logger().error(
-                f'step {self.step_index}: the plant has gone on to step {verdict.step} without '
-                f'this follower ({inbox.REBASE_AFTER_POSES} poses in a row beyond the future '
-                'tolerance: it was frozen or cut off); taking its clock')
+            self.get_logger().error(f'step {self.step_index}: the plant has gone on to step '
+                                    f'{verdict.step} without this follower (frozen or cut '
+                                    'off: poses in a row far ahead); taking its clock')
         self.advance_clock(verdict.step * self.period_ns)     # a newer pose than any before
         if self.mode == 'realtime':
             self._realtime_step(verdict.step, verdict.values)
