@@ -59,6 +59,7 @@ from formation_control.core.angles import wrap
 from formation_control.core.params import load_scenario
 from formation_control.nodes.plant_node import FOLLOWER_TIMEOUT
 from formation_control.ros.names import EXIT_DOMAIN_BUSY, EXIT_STALLED
+from formation_control.ros.qos import compatible
 from formation_control.ros.runtime import WIND_DOWN_TIMEOUT_S
 from formation_control.ros.share import FASTDDS_PROFILE, config_file
 from formation_control.tools.run.supervisor import WATCH_PERIOD_S
@@ -471,16 +472,21 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
                                            QoSProfile(depth=10))
 
         def matched(publisher: Any, topic: str, followers: set[str]) -> bool:
-            # counts alone are not enough: the recorder's reader counts too (soak failure:
-            # every teleport sent before follower 1 had matched, none delivered to it)
-            readers = {f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                       for i in p.node.get_subscriptions_info_by_topic(topic)}
-            return followers <= readers and publisher.get_subscription_count() >= len(readers)
+            # a count alone is not enough: the recorder's reader may be the one (soak
+            # failure: every teleport sent before follower 1 had matched, none delivered
+            # to it); the recorder's transient-local readers never match this writer
+            readers = [f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                       for i in p.node.get_subscriptions_info_by_topic(topic)
+                       if compatible(publisher.qos_profile, i.qos_profile)]
+            return (followers <= set(readers)
+                    and publisher.get_subscription_count() >= len(readers))
 
-        p.spin_until(lambda: matched(leader, '/leader/state', {'/robot_1/follower'})
-                     and matched(estimate, '/robot_2/leader_estimate',
-                                 {'/robot_1/follower', '/robot_3/follower'})
-                     and p.clock_s >= 0.5, 'sim time 0.5 s, the followers matched', proc)
+        p.spin_until(lambda: p.clock_s >= 0.5, 'sim time 0.5 s', proc)
+        with stopped(plant):   # matching may take longer than the run (soak: > 4 s)
+            p.spin_until(lambda: matched(leader, '/leader/state', {'/robot_1/follower'})
+                         and matched(estimate, '/robot_2/leader_estimate',
+                                     {'/robot_1/follower', '/robot_3/follower'}),
+                         'the followers matched the stranger\'s writers', proc)
         sent: set[int] = set()
         while len(sent) < 20 and p.clock_s < 2.9:        # stamps within the run's 400 steps
             k = round(p.clock_s / period) + ahead
