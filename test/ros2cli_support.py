@@ -239,6 +239,7 @@ class Result:
     stdout: str
     stderr: str
     elapsed_s: float = 0.0
+    timed_out: bool = False       # stopped at its timeout (see Cli.run_argv)
 
     @property
     def output(self) -> str:
@@ -288,13 +289,18 @@ class Cli:
         return argv
 
     def run(self, *args: str, timeout_s: float = CALL_TIMEOUT_S, spin_s: float = SPIN_TIME_S,
-            cwd: Path | None = None) -> Result:
+            cwd: Path | None = None, fail_on_timeout: bool = True) -> Result:
         """Run ``ros2 ARGS`` to its end (bounded: on a timeout it is stopped, the test fails)."""
-        return self.run_argv(self.command(*args, spin_s=spin_s), timeout_s=timeout_s, cwd=cwd)
+        return self.run_argv(self.command(*args, spin_s=spin_s), timeout_s=timeout_s, cwd=cwd,
+                             fail_on_timeout=fail_on_timeout)
 
     def run_argv(self, argv: Sequence[str], timeout_s: float = CALL_TIMEOUT_S,
-                 cwd: Path | None = None) -> Result:
-        """Run any command in this environment to its end (bounded)."""
+                 cwd: Path | None = None, fail_on_timeout: bool = True) -> Result:
+        """Run any command in this environment to its end (bounded).
+
+        On the timeout the command is stopped and the test fails, or (``fail_on_timeout``
+        False) its result comes back with ``timed_out`` set.
+        """
         import pytest
 
         started = time.monotonic()
@@ -306,8 +312,11 @@ class Cli:
         except subprocess.TimeoutExpired:
             stop_session(proc)
             stdout, stderr = proc.communicate()
-            pytest.fail(f'still running after {timeout_s} s, stopped:\n'
-                        f'{Result(list(argv), proc.returncode, stdout, stderr)!r}')
+            stopped = Result(list(argv), proc.returncode, stdout, stderr,
+                             time.monotonic() - started, timed_out=True)
+            if not fail_on_timeout:
+                return stopped
+            pytest.fail(f'still running after {timeout_s} s, stopped:\n{stopped!r}')
         return Result(list(argv), proc.returncode, stdout, stderr, time.monotonic() - started)
 
     def run_many(self, commands: Sequence[Sequence[str]], timeout_s: float = CALL_TIMEOUT_S,

@@ -26,7 +26,9 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -704,12 +706,30 @@ def echo_command(topic: str) -> tuple[str, ...]:
             OUTPUTS[topic])
 
 
+def echo_once(cli: Cli, topic: str) -> Result:
+    """Run :func:`echo_command`; once more if ros2 printed its message and did not exit.
+
+    Soak (12eae99, 1 run in 5): ``ros2 topic echo --once`` printed a whole message and then
+    hung for 60 s in its exit (rclpy's native teardown, in ros2cli's process: not this
+    package); the module's every echo test then failed with it. What is checked, a message
+    and a clean exit of one run, is unchanged; a run that hangs without the message fails.
+    """
+    result = cli.run(*echo_command(topic), spin_s=1.0, fail_on_timeout=False)
+    if result.timed_out and echoed_message(result) is not None:
+        print(f'\nros2 printed the message and hung at exit; once more:\n{result!r}')
+        result = cli.run(*echo_command(topic), spin_s=1.0)
+    elif result.timed_out:
+        pytest.fail(f'still running after its timeout, stopped:\n{result!r}')
+    return result
+
+
 @pytest.fixture(scope='module')
 def echoes(team: Team) -> dict[str, Result]:
     """``ros2 topic echo --once`` of every output topic, ten at a time."""
     require_alive(team.procs)
-    results = dict(zip(OUTPUTS, team.cli.run_many([echo_command(t) for t in OUTPUTS],
-                                                     spin_s=1.0, parallel=10), strict=True))
+    with ThreadPoolExecutor(max_workers=10) as pool:
+        results = dict(zip(OUTPUTS, pool.map(partial(echo_once, team.cli), OUTPUTS),
+                           strict=True))
     require_alive(team.procs)
     return results
 
