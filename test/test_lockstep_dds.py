@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 import yaml
 from builtin_interfaces.msg import Time
-from dds_support import graph_probe
+from dds_support import graph_probe, node_fqn
 from test_dds_system import (
     PAPER,
     RUN_TIMEOUT_S,
@@ -475,8 +475,7 @@ def test_leader_states_and_estimates_that_teleport_are_refused(tmp_path: Path) -
             # a count alone is not enough: the recorder's reader may be the one (soak
             # failure: every teleport sent before follower 1 had matched, none delivered
             # to it); the recorder's transient-local readers never match this writer
-            readers = [f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                       for i in p.node.get_subscriptions_info_by_topic(topic)
+            readers = [node_fqn(i) for i in p.node.get_subscriptions_info_by_topic(topic)
                        if compatible(publisher.qos_profile, i.qos_profile)]
             return (followers <= set(readers)
                     and publisher.get_subscription_count() >= len(readers))

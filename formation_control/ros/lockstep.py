@@ -162,7 +162,6 @@ class Waiter:
         self.run()
         return True
 
-
     def _skip_lost_poses(self, timeout: float) -> bool:
         """Go on from the plant's newest pose if the next one has been lost for ``timeout`` s.
 
