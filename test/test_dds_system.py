@@ -217,7 +217,7 @@ def _graph(domain_id: int, topics: list[str], expected_endpoints: int, timeout_s
     import rclpy
     from rclpy.context import Context
 
-    from formation_control.ros import plant_graph
+    from formation_control.ros.names import has_nameless
 
     def names(infos: list) -> set[str]:
         return {f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos}
@@ -232,7 +232,7 @@ def _graph(domain_id: int, topics: list[str], expected_endpoints: int, timeout_s
                          names(node.get_subscriptions_info_by_topic(t))) for t in topics}
             seen = sum(len(p) + len(s) for p, s in graph.values())
             # an endpoint is discovered before the node it belongs to is known
-            unknown = any(plant_graph.has_nameless(p | s) for p, s in graph.values())
+            unknown = any(has_nameless(p | s) for p, s in graph.values())
             if (seen >= expected_endpoints and not unknown) or time.monotonic() > deadline:
                 return graph
             time.sleep(0.05)

@@ -17,6 +17,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -26,7 +27,17 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from test_dds_system import PAPER, RUN_TIMEOUT_S, next_domain_id, output, realtime_pace_lost
+from test_dds_system import (
+    EXACT_TIMEOUTS,
+    PAPER,
+    RUN_TIMEOUT_S,
+    TOLERANCE,
+    next_domain_id,
+    output,
+    realtime_pace_lost,
+    run_recorded,
+    truth_difference,
+)
 from test_dds_system import orchestrator as run_orchestrator
 
 from formation_control import bag
@@ -34,7 +45,7 @@ from formation_control.core import engine
 from formation_control.core.leader import leader_state
 from formation_control.core.params import Scenario, load_scenario
 from formation_control.core.recording import RunArrays
-from formation_control.ros.names import SUMMARY_PREFIX
+from formation_control.ros.names import EXIT_NAMELESS, SUMMARY_PREFIX
 from formation_control.tools.run.orchestrator import parse_summary
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
@@ -455,3 +466,35 @@ def test_drop_30_percent_on_every_link_converges_and_is_reproducible(tmp_path: P
     err = (tmp_path / 'a' / 'logs' / 'follower_2.err').read_text()
     assert 'messages dropped by the fault model' in err, err
     assert 'nothing from' not in err       # no drop was ever waited for
+
+
+#: ``--node-prefix`` of a run in which some processes hear no node names at their first
+#: start (argv: a directory, the process name, the node's command): such a process leaves a
+#: mark and exits EXIT_NAMELESS at once, as a node does that waited on a nameless graph for
+#: NAMELESS_TIMEOUT_S (test_nameless.py has that watch); started again, it runs the node.
+_NAMELESS_AT_FIRST = f"""
+import os, sys
+from pathlib import Path
+mark = Path(sys.argv[1]) / sys.argv[2]
+if sys.argv[2] in ('plant', 'follower_2') and not mark.exists():
+    mark.write_text('started once')
+    sys.exit({EXIT_NAMELESS})
+os.execv(sys.argv[3], sys.argv[3:])
+"""
+
+
+def test_processes_that_heard_no_node_names_are_started_again(tmp_path: Path) -> None:
+    script = tmp_path / 'nameless_at_first.py'
+    script.write_text(_NAMELESS_AT_FIRST)
+    prefix = f'{sys.executable} {script} {tmp_path} {{name}}'
+    run, log = run_recorded(tmp_path, PAPER, 'rec', '--duration', '4', '--node-prefix', prefix,
+                            *EXACT_TIMEOUTS)
+    for name in ('plant', 'follower_2'):
+        assert (tmp_path / name).exists()
+        lines = [line for line in log.splitlines()
+                 if line.startswith(f'formation-control run: {name} (pid')
+                 and 'heard no node names' in line]
+        assert len(lines) == 1 and '(1 of 2)' in lines[0], log
+    assert 'exited early' not in log, log
+    # nothing of the run was lost: it is the engine's, to round-off
+    assert truth_difference(run, engine.run(SCN, duration=4.0)) < TOLERANCE

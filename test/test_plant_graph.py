@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from formation_control.ros import plant_graph
+from formation_control.ros import names, plant_graph
 
 
 class _StandInPlant:
@@ -38,11 +38,11 @@ class _StandInPlant:
 
 
 def test_an_endpoint_without_its_node_name_is_told_apart_from_an_absent_one() -> None:
-    plant = _StandInPlant({'/leader/state': [(plant_graph.UNKNOWN_NODE_NAME,
+    plant = _StandInPlant({'/leader/state': [(names.UNKNOWN_NODE_NAME,
                                               '_NODE_NAMESPACE_UNKNOWN_')]})
     missing = plant_graph.missing_endpoints(plant)
     assert missing == [
-        "publisher of node '/leader' on /leader/state" + plant_graph.NAMELESS_NOTE,
+        "publisher of node '/leader' on /leader/state" + names.NAMELESS_NOTE,
         "publisher of node '/robot_1/follower' on /robot_1/cmd_vel",
     ]
     assert 'ros_discovery_info' in missing[0]

@@ -200,6 +200,9 @@ class PlantNode(FormationNode):
         now = time.monotonic()
         if self.k < 0 and self._tick_timer is None:
             missing = self.missing_endpoints()
+            self.watch_names(missing, now)
+            if self.exit_code is not None:
+                return
             foreign = (domain.foreign_nodes(self, plant_graph.run_nodes(self), self.allowed_nodes,
                                             self.fleet)
                        if '*' not in self.allowed_nodes and not missing else [])

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from formation_control.core import config
+from formation_control.ros.names import UNKNOWN_NODE_NAME
 from formation_control.ros.parameters import ParamSpec
 from formation_control.ros.share import FASTDDS_PROFILE, config_file
 from formation_control.ros.shm_ports import SHM_DIR
@@ -55,8 +56,6 @@ LOCAL_PARTICIPANT_WAIT_S = 6.0
 #: participant with id p on domain d listens for discovery on PB + DG*d + D1 + PG*p and for
 #: user data on PB + DG*d + D3 + PG*p.
 PORT_BASE, DOMAIN_GAIN, PARTICIPANT_GAIN, DISCOVERY_OFFSET, USER_OFFSET = 7400, 250, 2, 10, 11
-#: rmw's node name of an endpoint whose participant has not announced its nodes yet.
-UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
 #: Participant ids whose ports stay inside their domain's 250 ports.
 MAX_PARTICIPANT_ID = (DOMAIN_GAIN - 1 - USER_OFFSET) // PARTICIPANT_GAIN
 #: Environment variables of the run that the graph check must share (discovery).

@@ -41,7 +41,12 @@ from rclpy.node import Node
 
 from formation_control.core.config import ConfigError, number
 from formation_control.core.inputs import DROP_CAUSES
-from formation_control.ros.names import CONFIG_ERROR_LINGER_ENV, DIAGNOSTICS_TOPIC, NS_PER_S
+from formation_control.ros.names import (
+    CONFIG_ERROR_LINGER_ENV,
+    DIAGNOSTICS_TOPIC,
+    NS_PER_S,
+    UNKNOWN_NODE_NAME,
+)
 from formation_control.ros.qos import diagnostics_qos
 
 #: Wall seconds between two diagnostics messages of a node.
@@ -59,8 +64,6 @@ ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
 LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
 
-#: Node name of an endpoint whose node is not discovered yet (rmw's placeholder).
-UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 
 StatusCallback = Callable[[], tuple[bytes, str, list[tuple[str, Any]]]]
 
@@ -140,7 +143,7 @@ class Health:
         for topic, expected in self._expected.items():
             nodes = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in
                             self.node.get_publishers_info_by_topic(topic)
-                            if i.node_name != UNKNOWN_NODE} - {expected})
+                            if i.node_name != UNKNOWN_NODE_NAME} - {expected})
             if nodes:
                 out[topic] = nodes
         for topic, nodes in out.items():

@@ -237,6 +237,9 @@ EXIT_GRAPH_TIMEOUT = 3
 EXIT_STALLED = 4
 #: The ROS domain is taken: other ROS nodes live on it, or another run of ours holds it.
 EXIT_DOMAIN_BUSY = 5
+#: Before step 0, the node's graph kept an endpoint it waits for without a node name: this
+#: process hears no node names (see :data:`UNKNOWN_NODE_NAME`); started again, it does.
+EXIT_NAMELESS = 6
 #: Stopped by SIGINT / SIGTERM (a command).
 EXIT_INTERRUPTED = 130
 
@@ -244,3 +247,17 @@ EXIT_INTERRUPTED = 130
 SUMMARY_PREFIX = 'FORMATION_PLANT_SUMMARY '
 #: Prefix of a follower's one-line JSON summary on stdout (what it left out, who was gone).
 FOLLOWER_SUMMARY_PREFIX = 'FORMATION_FOLLOWER_SUMMARY '
+
+
+#: What the ROS graph names an endpoint whose participant's node list (the
+#: ``ros_discovery_info`` sample of rmw) has not arrived: DDS has discovered it, ROS cannot
+#: tell whose it is.
+UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
+#: Said of an expected endpoint that is missing while its topic has a nameless one.
+NAMELESS_NOTE = (' (an endpoint on it has no node name yet: DDS discovered it but not '
+                 "its participant's ros_discovery_info)")
+
+
+def has_nameless(nodes: set[str]) -> bool:
+    """Whether any of these fully qualified node names is the graph's unknown name."""
+    return any(name.endswith('/' + UNKNOWN_NODE_NAME) for name in nodes)

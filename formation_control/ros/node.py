@@ -18,13 +18,30 @@ from rclpy.time import Time
 from rclpy.timer import Timer
 
 from formation_control.core.params import Scenario
-from formation_control.ros import names, parameters
-from formation_control.ros.names import EXIT_STALLED, GLOBAL_TOPICS, NS_PER_S, fleet_of, fqn
+from formation_control.ros import names, parameters, shm_ports
+from formation_control.ros.names import (
+    EXIT_NAMELESS,
+    EXIT_STALLED,
+    GLOBAL_TOPICS,
+    NAMELESS_NOTE,
+    NS_PER_S,
+    fleet_of,
+    fqn,
+    has_nameless,
+)
 from formation_control.ros.parameters import ParamSpec
 from formation_control.ros.qos import STREAM_DEPTH, compatible, input_qos, stream_qos
 
 #: ``(publisher, nodes)``: the nodes (fully qualified names) expected to read a publisher.
 Reader = tuple[Publisher, list[str]]
+#: Wall seconds an endpoint a node waits for before step 0 may stay missing while its topic
+#: has endpoints without a node name. rmw names an endpoint from its participant's
+#: ``ros_discovery_info``, which comes within milliseconds of the endpoint; one still
+#: nameless after this long means this process's reader of those names hears nothing
+#: (README "Failures at run time": a shared-memory port lost to another process), and only
+#: a new participant, a new process, gets them: the node ends with EXIT_NAMELESS and the
+#: orchestrator starts it again.
+NAMELESS_TIMEOUT_S = 10.0
 
 
 class FormationNode(Node):
@@ -50,6 +67,7 @@ class FormationNode(Node):
         self.exit_code: int | None = None
         self._flush_publishers: list[Publisher] = []
         self._progressed: float | None = None   # wall time of the last progress
+        self._nameless_since: float | None = None  # wall time names began to be missing
 
     def destroy_node(self) -> None:
         """Destroy the node (and forget it in :attr:`created`)."""
@@ -152,10 +170,14 @@ class FormationNode(Node):
         ``reliable``: only a reliable subscription counts (not rclpy's best-effort
         TimeSource on /clock).
         """
-        present = {fqn(info.node_name, info.node_namespace)
-                   for info in self.get_subscriptions_info_by_topic(topic)
-                   if not reliable or info.qos_profile.reliability == ReliabilityPolicy.RELIABLE}
+        present = self._subscribers(topic, reliable)
         return [node for node in nodes if node not in present]
+
+    def _subscribers(self, topic: str, reliable: bool = False) -> set[str]:
+        """Fully qualified names of the nodes subscribed to ``topic`` (maybe nameless)."""
+        return {fqn(info.node_name, info.node_namespace)
+                for info in self.get_subscriptions_info_by_topic(topic)
+                if not reliable or info.qos_profile.reliability == ReliabilityPolicy.RELIABLE}
 
     def unmatched(self, pub: Publisher) -> int:
         """Readers on the graph that ``pub`` serves (compatible QoS) but has not matched yet.
@@ -172,9 +194,11 @@ class FormationNode(Node):
         """Describe what is not matched yet of ``readers`` (publisher, nodes expected)."""
         missing = []
         for pub, nodes in readers:
-            absent = self.readers_present(pub.topic_name, nodes)
+            present = self._subscribers(pub.topic_name)
+            absent = [node for node in nodes if node not in present]
             if absent:
-                missing.append(f'{pub.topic_name} not subscribed by {", ".join(absent)}')
+                missing.append(f'{pub.topic_name} not subscribed by {", ".join(absent)}'
+                               + (NAMELESS_NOTE if has_nameless(present) else ''))
             elif self.unmatched(pub):
                 missing.append(f'{pub.topic_name}: {self.unmatched(pub)} reader(s) not matched')
         return missing
@@ -183,10 +207,36 @@ class FormationNode(Node):
                      period_s: float = 0.02) -> None:
         """Call ``then`` once, when every reader of ``readers`` is on the graph and matched."""
         def check() -> None:
-            if not self.unmatched_readers(readers):
+            missing = self.unmatched_readers(readers)
+            self.watch_names(missing)
+            if not missing:
                 timer.cancel()
                 then()
+            elif self.exit_code is not None:
+                timer.cancel()
         timer = self.steady_timer(period_s, check)
+
+    def watch_names(self, missing: list[str], now: float | None = None) -> None:
+        """End the node with EXIT_NAMELESS once its graph has lacked node names too long.
+
+        ``missing``: what it still waits for before step 0; those ending in
+        ``NAMELESS_NOTE`` are missing while their topic has nameless endpoints. Once there
+        have been such for :data:`NAMELESS_TIMEOUT_S` on end (wall time), one ERROR line.
+        """
+        nameless = [m for m in missing if m.endswith(NAMELESS_NOTE)]
+        now = time.monotonic() if now is None else now
+        if not nameless or self.exit_code is not None:
+            self._nameless_since = None
+        elif self._nameless_since is None:
+            self._nameless_since = now
+        elif now - self._nameless_since >= NAMELESS_TIMEOUT_S:
+            self.get_logger().error(
+                f'this process has heard no node names for {NAMELESS_TIMEOUT_S:g} s: '
+                + '; '.join(m.removesuffix(NAMELESS_NOTE) for m in nameless)
+                + ' (on the graph only without a node name: its reader of rmw\'s '
+                'ros_discovery_info hears nothing, a new process would)'
+                + shm_ports.lost_ports_note() + '; ending it so that it is started again')
+            self.exit_code = EXIT_NAMELESS
 
     # -- progress -----------------------------------------------------------------------------
     def progressed(self) -> None:

@@ -17,25 +17,15 @@ from formation_control.ros.names import (
     CLOCK_TOPIC,
     LEADER_NODE,
     LEADER_TOPIC,
+    NAMELESS_NOTE,
     PLANT_NODE,
     RECORDER_NODE,
     follower_fqn,
     fqn,
+    has_nameless,
     robot_topic,
     run_topics,
 )
-
-#: What the ROS graph names an endpoint whose participant's node list (the
-#: ``ros_discovery_info`` sample of rmw) has not arrived: DDS has discovered it, ROS cannot
-#: tell whose it is.
-UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
-NAMELESS_NOTE = (' (an endpoint on it has no node name yet: DDS discovered it but not '
-                 "its participant's ros_discovery_info)")
-
-
-def has_nameless(nodes: set[str]) -> bool:
-    """Whether any of these fully qualified node names is the graph's unknown name."""
-    return any(name.endswith('/' + UNKNOWN_NODE_NAME) for name in nodes)
 
 
 def expected_endpoints(self: Any) -> list[tuple[str, str, str]]:

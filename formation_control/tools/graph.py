@@ -33,6 +33,7 @@ from formation_control.core.params import Scenario, load_scenario
 from formation_control.ros.names import (
     LEADER_NODE,
     LEADER_TOPIC,
+    UNKNOWN_NODE_NAME,
     estimate_age_topic,
     estimate_topic,
     follower_fqn,
@@ -252,7 +253,7 @@ def read_graph(node: Any, scn: Scenario) -> LiveGraph:
     def names(infos: Iterable) -> set[str]:
         # an endpoint whose node is not discovered yet has a placeholder name: not counted
         return {fqn(i.node_name, i.node_namespace) for i in infos
-                if i.node_name != '_NODE_NAME_UNKNOWN_'}
+                if i.node_name != UNKNOWN_NODE_NAME}
 
     live = LiveGraph()
     for topic in sorted(topics):

@@ -14,8 +14,9 @@ run the same way, so a bag being written is closed and readable.
 After a recorded run the metrics are computed from the bag (``DIR/bag``) and printed like
 ``simulate`` does; ``DIR/metrics.json`` and ``DIR/figures/`` are written. A process that
 exits while the run goes on is reported at once; the run goes on without it and ends with
-exit status 1. ``LOG_DIR/processes.json`` lists every process's name, pid and command as
-soon as they are started.
+exit status 1; one that heard no node names before step 0 is started again
+(:mod:`.supervisor`). ``LOG_DIR/processes.json`` lists every process's name, pid and
+command as soon as they are started (again).
 """
 
 from __future__ import annotations
@@ -260,7 +261,8 @@ def _run(options: RunOptions, scn: Scenario, parameters: dict, log_dir: Path,
         refused = None
         try:
             supervisor.start(procs, env, log_dir / 'processes.json')
-            refused = supervisor.watch(plant, procs, interrupt, started)
+            refused = supervisor.watch(plant, procs, interrupt, started, lambda p: (
+                supervisor.restart(p, procs, env, log_dir / 'processes.json')))
         finally:
             # order matters: the plant stops stepping, the followers and the leader flush
             # their last messages to the recorder, the recorder drains and closes the bag

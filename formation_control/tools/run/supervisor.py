@@ -3,7 +3,9 @@
 Each process runs in its own process group (Ctrl-C at the terminal reaches the
 orchestrator only) and gets SIGTERM if the orchestrator dies (no orphaned nodes). A stop
 is SIGINT, a bounded wait, SIGTERM, a bounded wait, SIGKILL. A process that exits while
-the run goes on is reported at once (name, pid, status, when, the tail of its stderr).
+the run goes on is reported at once (name, pid, status, when, the tail of its stderr); one
+that ended itself before step 0 because it heard no node names (EXIT_NAMELESS) is started
+again, at most MAX_NAMELESS_RESTARTS times.
 Every line goes to the terminal prefixed ``formation-control run:``.
 """
 
@@ -18,12 +20,12 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
-from formation_control.ros.names import EXIT_CONFIG
+from formation_control.ros.names import EXIT_CONFIG, EXIT_NAMELESS
 from formation_control.ros.shm_ports import SHM_DIR
 
 #: Wall seconds a node gets to exit after SIGINT, then after SIGTERM.
@@ -33,6 +35,8 @@ TERM_GRACE_S = 3.0
 STDERR_TAIL_LINES = 25
 #: How often the processes are looked at while the run goes [s].
 WATCH_PERIOD_S = 0.2
+#: How often one process that heard no node names (EXIT_NAMELESS) is started again.
+MAX_NAMELESS_RESTARTS = 2
 
 _PR_SET_PDEATHSIG = 1
 #: The prefix of Fast DDS's files in SHM_DIR.
@@ -55,6 +59,7 @@ class NodeProcess:
     process: subprocess.Popen | None = None
     stopped_by_us: bool = False
     started_at: float | None = None
+    restarts: int = 0
 
     @property
     def returncode(self) -> int | None:
@@ -95,17 +100,33 @@ def start(procs: Sequence[NodeProcess], env: dict[str, str], listing: Path | Non
     name, pid and command (so that whoever watches the run can tell which pid is which).
     """
     for p in procs:
-        with open(p.stdout_path, 'wb') as out, open(p.stderr_path, 'wb') as err:
-            p.process = subprocess.Popen(p.argv, stdin=subprocess.DEVNULL, stdout=out,
-                                         stderr=err, env=env, process_group=0,
-                                         preexec_fn=_die_with_parent)
-        p.started_at = time.monotonic()
-        if listing is not None:
-            entries = [{'name': q.name, 'pid': q.pid, 'argv': q.argv}
-                       for q in procs if q.process is not None]
-            tmp = listing.with_suffix('.tmp')
-            tmp.write_text(json.dumps(entries, indent=1) + '\n')
-            tmp.replace(listing)
+        _spawn(p, env, 'wb')
+        _write_listing(procs, listing)
+
+
+def restart(p: NodeProcess, procs: Sequence[NodeProcess], env: dict[str, str],
+            listing: Path | None = None) -> None:
+    """Start ``p`` (exited) again, its output appended to that of its earlier starts."""
+    p.restarts += 1
+    _spawn(p, env, 'ab')
+    _write_listing(procs, listing)
+
+
+def _spawn(p: NodeProcess, env: dict[str, str], mode: str) -> None:
+    with open(p.stdout_path, mode) as out, open(p.stderr_path, mode) as err:
+        p.process = subprocess.Popen(p.argv, stdin=subprocess.DEVNULL, stdout=out,
+                                     stderr=err, env=env, process_group=0,
+                                     preexec_fn=_die_with_parent)
+    p.started_at = time.monotonic()
+
+
+def _write_listing(procs: Sequence[NodeProcess], listing: Path | None) -> None:
+    if listing is not None:
+        entries = [{'name': q.name, 'pid': q.pid, 'argv': q.argv}
+                   for q in procs if q.process is not None]
+        tmp = listing.with_suffix('.tmp')
+        tmp.write_text(json.dumps(entries, indent=1) + '\n')
+        tmp.replace(listing)
 
 
 def stop(procs: Sequence[NodeProcess], grace_s: float = STOP_GRACE_S) -> None:
@@ -197,18 +218,29 @@ class Interrupt:
 
 
 def watch(main: NodeProcess, procs: Sequence[NodeProcess], interrupt: Interrupt,
-          started: float) -> NodeProcess | None:
+          started: float, restart: Callable[[NodeProcess], None] | None = None
+          ) -> NodeProcess | None:
     """Wait until ``main`` exits, a signal comes, or a process refuses its configuration.
 
     A process that exits meanwhile is reported at once and the run goes on without it
     (the plant and its neighbours stop waiting for it); one that refused its configuration
-    ends the wait (the plant would wait for it in vain) and is returned.
+    ends the wait (the plant would wait for it in vain) and is returned. One that heard no
+    node names (EXIT_NAMELESS, before step 0) is given to ``restart``, at most
+    MAX_NAMELESS_RESTARTS times (then it is one that exited).
     """
     exited: list[NodeProcess] = []
     while interrupt.signal_name is None:
         if main.process is not None:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 main.process.wait(timeout=WATCH_PERIOD_S)
+        for p in procs:
+            if (restart is not None and p.returncode == EXIT_NAMELESS
+                    and p.restarts < MAX_NAMELESS_RESTARTS and interrupt.signal_name is None):
+                old_pid = p.pid
+                restart(p)
+                log(f'{p.name} (pid {old_pid}) heard no node names on the ROS graph (exit '
+                    f'status {EXIT_NAMELESS}, before step 0): started again as pid {p.pid} '
+                    f'({p.restarts} of {MAX_NAMELESS_RESTARTS})', sys.stderr)
         if main.returncode is not None:
             return None
         refused = None
