@@ -3,7 +3,8 @@
 Every run has its own ``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a
 ``ROS_LOG_DIR`` under the test's tmp dir; the orchestrator is always reaped (its children
 die with it). A process killed with SIGKILL cannot remove its Fast DDS shared-memory files
-(/dev/shm/fastrtps_*; with LOCALHOST discovery rmw_fastrtps always uses shared memory): the
+(/dev/shm/fastrtps_*; with LOCALHOST discovery rmw_fastrtps always creates its segment, and
+port files too where shared memory carries data, not with the project's profile): the
 test notes the files the victim has open just before the kill (:func:`shm_files_of`) and
 removes those that no live process uses once the run is over (:func:`remove_unused_shm`).
 The helpers here are shared with the other fault and diagnostics tests.

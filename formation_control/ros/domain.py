@@ -189,7 +189,7 @@ def only_this_host(env: Mapping[str, str]) -> bool:
 
     True for Fast DDS (the default rmw) with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (or
     the older ``ROS_LOCALHOST_ONLY=1``), no static peers, no discovery server and no Fast DDS
-    profile but this project's (which changes timing only). Then every participant that
+    profile but this project's (timing, and data on 127.0.0.1). Then every participant that
     could share a domain with the run binds that domain's well-known ports here.
     """
     range_ = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '')

@@ -3,7 +3,7 @@
 Each command is one rclpy node in its own context. Like ``formation-control run``, it
 discovers only this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless ``--network``
 is given, uses the environment's ``ROS_DOMAIN_ID`` unless ``--domain-id`` is, and gets the
-project's Fast DDS timing profile (config/fastdds_localhost.xml) unless
+project's Fast DDS profile (config/fastdds_localhost.xml: timing, data on 127.0.0.1) unless
 ``FASTRTPS_DEFAULT_PROFILES_FILE`` is already set. Arguments after ``--ros-args`` go to
 rclpy unchanged (``-r __node:=NAME``, ``-p use_sim_time:=true``, ...).
 
